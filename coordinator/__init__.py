@@ -1,0 +1,1 @@
+"""Control-graph algorithms (pure) and, later, the coordinator runtime."""

@@ -1,0 +1,324 @@
+"""Optimal global anchor selection (thesis section 3.4.2), exact and without the K x K matrix.
+
+The thesis runs an all-pairs shortest-path algorithm over G'_K and picks the vertex ``v`` that
+minimises ``S_v`` (mean accumulated error over the K robots) or ``M_v`` (the largest). We compute
+the same argmin with one single-source search per *candidate that can still win*:
+
+1. Only vertices of a *source component* can win: a strongly connected component of G'_K that no
+   other robot-holding component reaches (landmarks are singleton sources, section 6.1). Any other
+   vertex is reached from such a component, which then reaches strictly more robots. Components
+   are found in linear time.
+2. Among those, the candidates reaching the most robots compete; when that is every robot this is
+   the thesis's rule, otherwise it is our partition rule (criterion over the robots reached).
+3. Candidates are searched best-first and pruned with exact lower bounds from the searches done so
+   far (triangle inequality ``d(v,i) >= d(w,i) - d(w,v)`` for a searched ``w``, and
+   ``d(v,i) >= d(v,t) - d(i,t)`` for a few reverse pivot searches ``t``): the
+   eccentricity bounds of Takes & Kosters for ``max``, and summed, sorted-prefix versions of them
+   for ``mean`` (in the spirit of Bergamini et al.'s cut searches). A candidate is skipped only
+   when its bound is beyond the tie band of the incumbent, so ties are resolved exactly.
+
+Ties: the primary criterion (within a relative ``TIE_RTOL``, so that rounding of sums taken in a
+different order cannot decide), then the other criterion, then natural id order. Every peer runs
+this same code on the same folded graph and gets the same anchor.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from coordinator.folding import FoldedGraph
+from coordinator.paths import SearchGraph
+
+__all__ = [
+    "TIE_RTOL",
+    "CandidateStats",
+    "Criterion",
+    "PrimarySelection",
+    "candidate_components",
+    "choose",
+    "select_primary",
+]
+
+Criterion = Literal["mean", "max"]
+
+TIE_RTOL = 1e-9
+_TIE_ATOL = 1e-12
+# Below this many candidates in a component every candidate is searched (no bookkeeping).
+_PRUNE_MIN_CANDIDATES = 48
+_PIVOTS = 6
+_BATCH = 4
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class CandidateStats:
+    """What is known about one candidate anchor.
+
+    ``reachable`` counts the robots it reaches (itself included). ``sum`` and ``max`` are the
+    exact total and largest accumulated value over those robots, or ``None`` when the candidate
+    was pruned (then ``lower_bound`` says why it cannot win) or not evaluated.
+    """
+
+    reachable: int
+    sum: float | None = None
+    max: float | None = None
+    lower_bound: float | None = None
+
+    @property
+    def exact(self) -> bool:
+        """Whether ``sum`` and ``max`` were computed."""
+        return self.sum is not None
+
+
+@dataclass(frozen=True)
+class PrimarySelection:
+    """Result of :func:`select_primary` on one (sub)graph."""
+
+    anchor: int
+    reach: BoolArray
+    stats: dict[int, CandidateStats]
+    robot_count: int
+
+
+def _tie_limit(value: float) -> float:
+    return value + TIE_RTOL * abs(value) + _TIE_ATOL
+
+
+def candidate_components(
+    search: SearchGraph, is_robot: BoolArray
+) -> tuple[IntArray, list[IntArray]]:
+    """Labels and the member lists of the source components (see module docstring, step 1)."""
+    count, labels = search.strong_components()
+    crossing = (labels[search.src] != labels[search.dst]) & is_robot[search.src]
+    has_robot_in = np.zeros(count, dtype=np.bool_)
+    has_robot_in[labels[search.dst[crossing]]] = True
+    order = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[order], np.arange(count + 1))
+    members = [order[starts[c] : starts[c + 1]] for c in range(count) if not has_robot_in[c]]
+    return labels, members
+
+
+def _row_stats(rows: FloatArray, is_robot: BoolArray) -> tuple[IntArray, FloatArray, FloatArray]:
+    robot_rows = rows[:, is_robot]
+    finite = np.isfinite(robot_rows)
+    count = finite.sum(axis=1)
+    clean = np.where(finite, robot_rows, 0.0)
+    total = clean.sum(axis=1)
+    largest = np.where(count > 0, clean.max(axis=1, initial=0.0), 0.0)
+    return count.astype(np.int64), total, largest
+
+
+def _key(criterion: Criterion, stat: CandidateStats) -> tuple[float, float]:
+    assert stat.sum is not None and stat.max is not None
+    return (stat.sum, stat.max) if criterion == "mean" else (stat.max, stat.sum)
+
+
+def choose(criterion: Criterion, stats: dict[int, CandidateStats], among: Sequence[int]) -> int:
+    """The winner among exactly evaluated candidates ``among`` (see the module's tie rules).
+
+    Order-independent: the tie band is taken around the minimum of each criterion in turn.
+    """
+    exact = [v for v in among if stats[v].exact]
+    if not exact:
+        raise ValueError("no exactly evaluated candidate")
+    keys = {v: _key(criterion, stats[v]) for v in exact}
+    first = _tie_limit(min(keys[v][0] for v in exact))
+    tied = [v for v in exact if keys[v][0] <= first]
+    second = _tie_limit(min(keys[v][1] for v in tied))
+    return min(v for v in tied if keys[v][1] <= second)
+
+
+class _Incumbent:
+    """Smallest primary criterion value found so far (drives pruning)."""
+
+    def __init__(self, criterion: Criterion) -> None:
+        self.criterion = criterion
+        self.best = math.inf
+
+    def offer(self, total: float, largest: float) -> None:
+        self.best = min(self.best, total if self.criterion == "mean" else largest)
+
+    @property
+    def cut(self) -> float:
+        """A candidate whose primary lower bound exceeds this cannot win or tie."""
+        return _tie_limit(self.best) if math.isfinite(self.best) else math.inf
+
+
+def _sorted_prefix(values: FloatArray) -> tuple[FloatArray, FloatArray]:
+    ordered = np.sort(values)
+    prefix = np.concatenate(([0.0], np.cumsum(ordered)))
+    return ordered, prefix
+
+
+def _forward_bounds(
+    row: FloatArray, robots: IntArray, members: IntArray, criterion: Criterion
+) -> FloatArray:
+    """Lower bounds for every member ``v`` from a full search out of ``w`` (``row = d(w, .)``).
+
+    ``d(v, i) >= d(w, i) - d(w, v)`` (triangle inequality in G'_K); for ``mean`` sum its positive
+    part over the robots, for ``max`` take its largest value ``ecc(w) - d(w, v)``.
+    """
+    x = row[members]
+    values = row[robots]
+    if criterion == "max":
+        return np.maximum(values.max() - x, 0.0)
+    ordered, prefix = _sorted_prefix(values)
+    k = np.searchsorted(ordered, x, side="right")
+    return (prefix[-1] - prefix[k]) - (len(ordered) - k) * x
+
+
+def _reverse_bounds(
+    column: FloatArray, robots: IntArray, members: IntArray, criterion: Criterion
+) -> FloatArray:
+    """Lower bounds from a reverse search into pivot ``t`` (``column = d(., t)``).
+
+    ``d(v, i) >= d(v, t) - d(i, t)``; its largest value is ``d(v, t)`` itself (``i = t``).
+    """
+    x = column[members]
+    if criterion == "max":
+        return x.copy()
+    ordered, prefix = _sorted_prefix(column[robots])
+    k = np.searchsorted(ordered, x, side="left")
+    return k * x - prefix[k]
+
+
+def _evaluate_all(
+    search: SearchGraph, members: Sequence[int] | IntArray, is_robot: BoolArray
+) -> dict[int, tuple[int, float, float]]:
+    out: dict[int, tuple[int, float, float]] = {}
+    members = np.asarray(members, dtype=np.int64)
+    batch = max(1, min(len(members), (1 << 21) // max(1, search.n)))
+    for start in range(0, len(members), batch):
+        chunk = members[start : start + batch]
+        count, total, largest = _row_stats(search.distances(chunk), is_robot)
+        for k, v in enumerate(chunk.tolist()):
+            out[v] = (int(count[k]), float(total[k]), float(largest[k]))
+    return out
+
+
+def _prune_component(
+    search: SearchGraph,
+    members: IntArray,
+    reach: BoolArray,
+    is_robot: BoolArray,
+    incumbent: _Incumbent,
+    stats: dict[int, CandidateStats],
+    reach_count: int,
+) -> None:
+    """Best-first search of one large source component with exact lower-bound pruning."""
+    criterion = incumbent.criterion
+    robots = np.flatnonzero(reach & is_robot)
+    m = len(members)
+    lower = np.zeros(m)
+    estimate = np.zeros(m)
+    # Reverse pivots spread by farthest-point sampling over the reached robots (deterministic).
+    pivots: list[int] = [int(robots[0])]
+    nearest = np.full(len(robots), np.inf)
+    for _ in range(min(_PIVOTS, len(robots))):
+        column = search.reverse_distances([pivots[-1]])[0]
+        lower = np.maximum(lower, _reverse_bounds(column, robots, members, criterion))
+        estimate += column[members]
+        nearest = np.minimum(nearest, column[robots])
+        far = int(np.argmax(nearest))
+        if nearest[far] <= 0.0 or len(pivots) == min(_PIVOTS, len(robots)):
+            break
+        pivots.append(int(robots[far]))
+    # Ordering key: the bound, or (for mean) the pivot estimate of the total when larger.
+    scale = len(robots) / len(pivots)
+    done = np.zeros(m, dtype=np.bool_)
+    while True:
+        priority = lower if criterion == "max" else np.maximum(lower, estimate * scale)
+        open_ = np.flatnonzero(~done & (lower <= incumbent.cut))
+        if not len(open_):
+            break
+        chosen = open_[np.lexsort((open_, priority[open_]))[:_BATCH]]
+        done[chosen] = True
+        limit = incumbent.cut if criterion == "max" else math.inf
+        rows = search.distances(members[chosen], limit=limit)
+        for row, position in zip(rows, chosen.tolist(), strict=True):
+            v = int(members[position])
+            reached = np.isfinite(row[robots])
+            if not reached.all():  # a cut max-search: some robot lies beyond the incumbent
+                lower[position] = max(float(lower[position]), limit)
+                stats[v] = CandidateStats(reach_count, lower_bound=float(lower[position]))
+                continue
+            values = row[robots]
+            total, largest = float(values.sum()), float(values.max())
+            stats[v] = CandidateStats(reach_count, total, largest)
+            incumbent.offer(total, largest)
+            lower = np.maximum(lower, _forward_bounds(row, robots, members, criterion))
+    for position in np.flatnonzero(~done).tolist():
+        v = int(members[position])
+        stats[v] = CandidateStats(reach_count, lower_bound=float(lower[position]))
+
+
+def select_primary(
+    graph: FoldedGraph,
+    criterion: Criterion = "mean",
+    *,
+    search: SearchGraph | None = None,
+    evaluate_all: bool = False,
+) -> PrimarySelection:
+    """Choose the anchor of the primary frame of ``graph`` (accumulating objectives).
+
+    Parameters
+    ----------
+    graph
+        G'_K with at least one robot.
+    criterion
+        ``mean`` (S_v) or ``max`` (M_v).
+    search
+        A prepared :class:`SearchGraph` over ``graph`` (built if omitted).
+    evaluate_all
+        Compute exact statistics for *every* vertex (for reports), not only the ones that can win.
+
+    Returns
+    -------
+    PrimarySelection
+        The anchor's position, the mask of vertices it reaches and per-vertex statistics.
+    """
+    if graph.robot_count == 0:
+        raise ValueError("the graph has no robots")
+    search = search or SearchGraph(graph.n, graph.src, graph.dst, graph.weight)
+    is_robot = graph.is_robot
+    _, components = candidate_components(search, is_robot)
+    reach_of: list[tuple[int, BoolArray]] = []
+    for members in components:
+        mask = search.reachable(int(members[0]))
+        reach_of.append((int((mask & is_robot).sum()), mask))
+    best_reach = max(count for count, _ in reach_of)
+    incumbent = _Incumbent(criterion)
+    stats: dict[int, CandidateStats] = {}
+    winners = [
+        (members, mask)
+        for members, (count, mask) in zip(components, reach_of, strict=True)
+        if count == best_reach
+    ]
+    if evaluate_all:
+        for v, (count, total, largest) in _evaluate_all(search, range(graph.n), is_robot).items():
+            stats[v] = CandidateStats(count, total, largest)
+    else:
+        small = [
+            v
+            for members, _ in winners
+            if len(members) < _PRUNE_MIN_CANDIDATES
+            for v in members.tolist()
+        ]
+        for v, (count, total, largest) in _evaluate_all(search, small, is_robot).items():
+            stats[v] = CandidateStats(count, total, largest)
+            incumbent.offer(total, largest)
+        for members, mask in winners:
+            if len(members) >= _PRUNE_MIN_CANDIDATES:
+                _prune_component(search, members, mask, is_robot, incumbent, stats, best_reach)
+    anchor = choose(criterion, stats, [v for members, _ in winners for v in members.tolist()])
+    reach = next(mask for members, mask in winners if anchor in set(members.tolist()))
+    return PrimarySelection(anchor=anchor, reach=reach, stats=stats, robot_count=graph.robot_count)

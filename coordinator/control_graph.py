@@ -1,0 +1,482 @@
+"""Control graphs: the anchor, every robot's local anchor and configuration, and the frames.
+
+:func:`build_control_graph` is the offline entry point (used by ``ctrlgraph select`` and by the
+coordinator): fold G_K into G'_K (section 3.4.2), choose the optimal global anchor, induce the
+shortest-path tree (section 3.4.1) or, for a non-accumulating factor, the minimum arborescence
+(section 3.2), and return a :class:`ControlGraph`.
+
+Beyond the thesis -- partitions: when no candidate reaches every robot (a robot that senses
+nobody and that nobody else can align through, a team split in two), the primary frame's anchor
+is the candidate reaching the most robots (then the criterion over the robots it reaches, then the
+other criterion, then id), and the robots left over get further frames, each with its own anchor,
+chosen the same way on the graph they induce. No robot is ever dropped: every robot belongs to
+exactly one frame, possibly alone as its own anchor.
+
+:func:`validate_control_graph` checks the three properties of section 3.4.1 on every frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from coordinator.anchor import CandidateStats, Criterion, choose, select_primary
+from coordinator.arborescence import minimum_arborescence
+from coordinator.folding import FoldedGraph, Objective, fold
+from coordinator.graph import MonitoringMultigraph
+from coordinator.paths import SearchGraph
+from coordinator.risk import RiskPolicy
+from coordinator.tree import shortest_path_tree
+
+__all__ = [
+    "AnchorStrategy",
+    "CandidateReport",
+    "ControlGraph",
+    "ControlGraphError",
+    "Frame",
+    "Link",
+    "build_control_graph",
+    "control_graph_from_folded",
+    "validate_control_graph",
+]
+
+AnchorStrategy = Literal["optimal", "min-id"]
+
+
+class ControlGraphError(AssertionError):
+    """A control graph violates a property of thesis section 3.4.1."""
+
+
+@dataclass(frozen=True)
+class Link:
+    """A robot's local anchor and the sensor configuration it uses to monitor it."""
+
+    parent: str
+    config: str
+    weight: float
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One shared coordinate frame: its anchor and member robots (anchor first if a robot)."""
+
+    anchor: str
+    members: tuple[str, ...]
+    mean: float
+    max: float
+    total: float | None = None
+
+
+@dataclass(frozen=True)
+class CandidateReport:
+    """Per-candidate figures of the primary frame's selection, in the objective's unit.
+
+    ``mean`` and ``max`` follow the thesis (``None`` = infinite: some robot is not reached);
+    ``mean_reached`` and ``max_reached`` are taken over the robots the candidate does reach;
+    ``total`` is the arborescence weight for non-accumulating objectives. Pruned candidates have
+    ``exact=False`` and a ``lower_bound`` on the selection criterion instead.
+    """
+
+    reachable: int
+    mean: float | None
+    max: float | None
+    mean_reached: float | None
+    max_reached: float | None
+    total: float | None = None
+    exact: bool = True
+    lower_bound: float | None = None
+
+
+@dataclass(frozen=True)
+class ControlGraph:
+    """The output of anchor selection for a whole team."""
+
+    anchor: str
+    frames: tuple[Frame, ...]
+    parents: dict[str, Link]
+    path_value: dict[str, float]
+    candidates: dict[str, CandidateReport]
+    objective: Objective
+    criterion: Criterion
+    policy: RiskPolicy
+    strategy: AnchorStrategy = "optimal"
+    robots: tuple[str, ...] = field(default=())
+    landmarks: tuple[str, ...] = field(default=())
+
+    def frame_of(self, robot_id: str) -> Frame:
+        """The frame a robot belongs to."""
+        for frame in self.frames:
+            if robot_id in frame.members:
+                return frame
+        raise KeyError(robot_id)
+
+    def hops(self, robot_id: str) -> int:
+        """Number of local-anchor hops from ``robot_id`` to its frame's anchor."""
+        count = 0
+        current = robot_id
+        while current in self.parents:
+            current = self.parents[current].parent
+            count += 1
+        return count
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``ctrlgraph select --json`` document (``None`` stands for infinity)."""
+
+        def number(value: float | None) -> float | None:
+            return None if value is None or not math.isfinite(value) else float(value)
+
+        candidates: dict[str, Any] = {}
+        for vertex_id, report in self.candidates.items():
+            entry: dict[str, Any] = {
+                "mean": number(report.mean),
+                "max": number(report.max),
+                "reachable": report.reachable,
+                "mean_reached": number(report.mean_reached),
+                "max_reached": number(report.max_reached),
+                "exact": report.exact,
+            }
+            if not self.objective.accumulating:
+                entry["total"] = number(report.total)
+            if report.lower_bound is not None:
+                entry["lower_bound"] = number(report.lower_bound)
+            candidates[vertex_id] = entry
+        frames = []
+        for frame in self.frames:
+            item: dict[str, Any] = {
+                "anchor": frame.anchor,
+                "members": list(frame.members),
+                "mean": number(frame.mean),
+                "max": number(frame.max),
+            }
+            if frame.total is not None:
+                item["total"] = number(frame.total)
+            frames.append(item)
+        return {
+            "anchor": self.anchor,
+            "objective": str(self.objective),
+            "accumulating": self.objective.accumulating,
+            "criterion": self.criterion,
+            "policy": str(self.policy),
+            "strategy": self.strategy,
+            "unit": self.objective.unit,
+            "candidates": candidates,
+            "parents": {
+                robot: {"parent": link.parent, "config": link.config, "weight": link.weight}
+                for robot, link in self.parents.items()
+            },
+            "path_value": dict(self.path_value),
+            "frames": frames,
+        }
+
+
+def _report(stat: CandidateStats, robot_count: int) -> CandidateReport:
+    if not stat.exact:
+        return CandidateReport(
+            stat.reachable, None, None, None, None, exact=False, lower_bound=stat.lower_bound
+        )
+    assert stat.sum is not None and stat.max is not None
+    everyone = stat.reachable == robot_count
+    mean_reached = stat.sum / stat.reachable if stat.reachable else 0.0
+    return CandidateReport(
+        reachable=stat.reachable,
+        mean=stat.sum / robot_count if everyone else None,
+        max=stat.max if everyone else None,
+        mean_reached=mean_reached,
+        max_reached=stat.max,
+    )
+
+
+@dataclass
+class _FrameResult:
+    anchor: int
+    members: np.ndarray
+    parent: dict[int, tuple[int, int]]  # child -> (parent, edge index)
+    value: dict[int, float]
+    total: float | None
+    stats: dict[int, CandidateStats] | None = None
+    totals: dict[int, float] | None = None
+
+
+def _accumulating_frame(
+    graph: FoldedGraph, criterion: Criterion, strategy: AnchorStrategy, evaluate_all: bool
+) -> _FrameResult:
+    search = SearchGraph(graph.n, graph.src, graph.dst, graph.weight)
+    if strategy == "min-id":
+        robots = np.flatnonzero(graph.is_robot)
+        anchor = int(robots[0])  # positions follow natural id order
+        distance_row = search.distances([anchor])[0]
+        reach = np.isfinite(distance_row)
+        stats = None
+    else:
+        selection = select_primary(graph, criterion, search=search, evaluate_all=evaluate_all)
+        anchor, reach, stats = selection.anchor, selection.reach, selection.stats
+    parent, edge, distance = shortest_path_tree(graph, anchor, search=search)
+    members = np.flatnonzero(reach & graph.is_robot)
+    links = {int(v): (int(parent[v]), int(edge[v])) for v in members.tolist() if v != anchor}
+    values = {int(v): float(distance[v]) for v in members.tolist()}
+    return _FrameResult(anchor, members, links, values, None, stats)
+
+
+def _arborescence_for(
+    graph: FoldedGraph, root: int, reach: np.ndarray
+) -> tuple[dict[int, tuple[int, int]], float]:
+    keep = reach & (graph.is_robot | (np.arange(graph.n) == root))
+    position = np.cumsum(keep) - 1
+    usable = np.flatnonzero(keep[graph.src] & keep[graph.dst])
+    chosen, total = minimum_arborescence(
+        int(keep.sum()),
+        position[graph.src[usable]].tolist(),
+        position[graph.dst[usable]].tolist(),
+        graph.weight[usable].tolist(),
+        int(position[root]),
+    )
+    links = {int(graph.dst[usable[k]]): (int(graph.src[usable[k]]), int(usable[k])) for k in chosen}
+    return links, total
+
+
+def _non_accumulating_frame(
+    graph: FoldedGraph, criterion: Criterion, strategy: AnchorStrategy, evaluate_all: bool
+) -> _FrameResult:
+    """Frame for a non-accumulating factor: the candidate whose arborescence costs least."""
+    search = SearchGraph(graph.n, graph.src, graph.dst, graph.weight)
+    robots = np.flatnonzero(graph.is_robot)
+    if strategy == "min-id":
+        anchor = int(robots[0])
+        reach = search.reachable(anchor)
+        links, total = _arborescence_for(graph, anchor, reach)
+        return _arborescence_result(graph, anchor, reach, links, total, None, None)
+    # Which candidates can win is a matter of reachability only, as for accumulating factors.
+    from coordinator.anchor import candidate_components
+
+    _, components = candidate_components(search, graph.is_robot)
+    reaches = [search.reachable(int(members[0])) for members in components]
+    counts = [int((mask & graph.is_robot).sum()) for mask in reaches]
+    best_reach = max(counts)
+    pool = [
+        (int(v), mask)
+        for members, mask, count in zip(components, reaches, counts, strict=True)
+        if count == best_reach
+        for v in members.tolist()
+    ]
+    if evaluate_all:
+        pool_ids = {v for v, _ in pool}
+        pool += [(v, search.reachable(v)) for v in range(graph.n) if v not in pool_ids]
+    # Lower bound: every reached robot other than the root needs one in-edge.
+    cheapest = np.full(graph.n, np.inf)
+    from_robot = graph.is_robot[graph.src]
+    np.minimum.at(cheapest, graph.dst[from_robot], graph.weight[from_robot])
+    stats: dict[int, CandidateStats] = {}
+    totals: dict[int, float] = {}
+    trees: dict[int, tuple[dict[int, tuple[int, int]], float]] = {}
+    best = math.inf
+    bounds = []
+    for v, mask in pool:
+        members = mask & graph.is_robot
+        inbound = cheapest.copy()
+        own = graph.src == v
+        np.minimum.at(inbound, graph.dst[own], graph.weight[own])
+        needed = members.copy()
+        needed[v] = False
+        bounds.append((float(inbound[needed].sum()), v, mask))
+    bounds.sort(key=lambda item: (item[0], item[1]))
+    for bound, v, mask in bounds:
+        count = int((mask & graph.is_robot).sum())
+        if not evaluate_all and (count < best_reach or bound > best + 1e-9 * abs(best) + 1e-12):
+            stats[v] = CandidateStats(count, lower_bound=bound)
+            continue
+        links, total = _arborescence_for(graph, v, mask)
+        largest = max((graph.weight[e] for _, e in links.values()), default=0.0)
+        stats[v] = CandidateStats(count, total, float(largest))
+        totals[v] = total
+        trees[v] = (links, total)
+        if count == best_reach:
+            best = min(best, total)
+    winners = [v for v, _ in pool if v in totals and stats[v].reachable == best_reach]
+    # "mean" ranks by total (= mean * K); "max" too -- the criterion of a non-accumulating
+    # objective is the tree's total cost -- with the largest single edge as the tie-break.
+    anchor = choose("mean", stats, winners)
+    reach = next(mask for v, mask in pool if v == anchor)
+    links, total = trees[anchor]
+    return _arborescence_result(graph, anchor, reach, links, total, stats, totals)
+
+
+def _arborescence_result(
+    graph: FoldedGraph,
+    anchor: int,
+    reach: np.ndarray,
+    links: dict[int, tuple[int, int]],
+    total: float,
+    stats: dict[int, CandidateStats] | None,
+    totals: dict[int, float] | None,
+) -> _FrameResult:
+    members = np.flatnonzero(reach & graph.is_robot)
+    values = {int(v): 0.0 for v in members.tolist()}
+    for child, (_, edge) in links.items():
+        values[child] = float(graph.weight[edge])
+    return _FrameResult(anchor, members, links, values, total, stats, totals)
+
+
+def control_graph_from_folded(
+    graph: FoldedGraph,
+    *,
+    objective: Objective | None = None,
+    criterion: Criterion = "mean",
+    policy: RiskPolicy | None = None,
+    strategy: AnchorStrategy = "optimal",
+    evaluate_all: bool = False,
+) -> ControlGraph:
+    """Frames, anchors and trees for an already folded G'_K (see :func:`build_control_graph`)."""
+    objective = objective or Objective()
+    policy = policy or RiskPolicy()
+    if graph.robot_count == 0:
+        raise ValueError("the team has no robots")
+    remaining = np.ones(graph.n, dtype=np.bool_)
+    frames: list[Frame] = []
+    parents: dict[str, Link] = {}
+    path_value: dict[str, float] = {}
+    candidates: dict[str, CandidateReport] = {}
+    robot_total = graph.robot_count
+    first = True
+    while (remaining & graph.is_robot).any():
+        positions = np.flatnonzero(remaining)
+        sub = graph if first else graph.restricted(remaining)
+        make = _accumulating_frame if objective.accumulating else _non_accumulating_frame
+        result = make(sub, criterion, strategy, evaluate_all and first)
+        if first and result.stats is not None:
+            for v, stat in sorted(result.stats.items()):
+                report = _report(stat, robot_total)
+                if not objective.accumulating and result.totals is not None and v in result.totals:
+                    total = result.totals[v]
+                    everyone = stat.reachable == robot_total
+                    report = CandidateReport(
+                        reachable=stat.reachable,
+                        mean=total / robot_total if everyone else None,
+                        max=stat.max if everyone else None,
+                        mean_reached=total / stat.reachable if stat.reachable else 0.0,
+                        max_reached=stat.max,
+                        total=total if everyone else None,
+                    )
+                candidates[sub.ids[v]] = report
+        anchor_id = sub.ids[result.anchor]
+        member_ids = [sub.ids[v] for v in result.members.tolist()]
+        if sub.is_robot[result.anchor]:
+            member_ids.remove(anchor_id)
+            member_ids.insert(0, anchor_id)
+        for child, (parent, edge) in result.parent.items():
+            parents[sub.ids[child]] = Link(
+                sub.ids[parent], sub.config[edge], float(sub.weight[edge])
+            )
+        for v, value in result.value.items():
+            path_value[sub.ids[v]] = value
+        values = list(result.value.values())
+        frames.append(
+            Frame(
+                anchor=anchor_id,
+                members=tuple(member_ids),
+                mean=math.fsum(values) / len(values) if values else 0.0,
+                max=max(values, default=0.0),
+                total=result.total,
+            )
+        )
+        remaining[positions[result.members]] = False
+        remaining[positions[result.anchor]] = False
+        first = False
+    return ControlGraph(
+        anchor=frames[0].anchor,
+        frames=tuple(frames),
+        parents=parents,
+        path_value=path_value,
+        candidates=candidates,
+        objective=objective,
+        criterion=criterion,
+        policy=policy,
+        strategy=strategy,
+        robots=tuple(v for v, r in zip(graph.ids, graph.is_robot.tolist(), strict=True) if r),
+        landmarks=tuple(
+            v for v, r in zip(graph.ids, graph.is_robot.tolist(), strict=True) if not r
+        ),
+    )
+
+
+def build_control_graph(
+    team: MonitoringMultigraph,
+    *,
+    objective: Objective | None = None,
+    criterion: Criterion = "mean",
+    policy: RiskPolicy | None = None,
+    strategy: AnchorStrategy = "optimal",
+    evaluate_all: bool = False,
+) -> ControlGraph:
+    """Fold ``team`` and compute its control graph.
+
+    Parameters
+    ----------
+    team
+        The monitoring multigraph.
+    objective
+        ``error`` (default), ``hops`` or ``cost:<factor>``, accumulating or not.
+    criterion
+        ``mean`` (S_v, default) or ``max`` (M_v).
+    policy
+        Risk policy folding distributions (default neutral).
+    strategy
+        ``optimal`` (this thesis) or ``min-id`` (the baseline of its reference [24]: the lowest
+        robot id as anchor, BFS tree when the objective is ``hops``).
+    evaluate_all
+        Also compute exact figures for every vertex of the primary frame (reports, tests).
+    """
+    objective = objective or Objective()
+    return control_graph_from_folded(
+        fold(team, objective, policy),
+        objective=objective,
+        criterion=criterion,
+        policy=policy,
+        strategy=strategy,
+        evaluate_all=evaluate_all,
+    )
+
+
+def validate_control_graph(control: ControlGraph) -> None:
+    """Raise :class:`ControlGraphError` unless every frame has the properties of section 3.4.1.
+
+    Per frame: the anchor has out-degree 0, every other member out-degree 1 with a parent in the
+    same frame (a landmark parent only if it is that frame's anchor), and following parents from
+    every member reaches the anchor. Across frames: every robot is in exactly one frame.
+    """
+    seen: dict[str, str] = {}
+    for frame in control.frames:
+        for member in frame.members:
+            if member in seen:
+                raise ControlGraphError(f"robot {member} is in two frames")
+            seen[member] = frame.anchor
+    missing = set(control.robots) - set(seen)
+    if missing:
+        raise ControlGraphError(f"robots in no frame: {sorted(missing)}")
+    for frame in control.frames:
+        if frame.anchor in control.parents:
+            raise ControlGraphError(f"anchor {frame.anchor} has a local anchor")
+        members = set(frame.members)
+        for member in frame.members:
+            if member == frame.anchor:
+                continue
+            if member not in control.parents:
+                raise ControlGraphError(f"robot {member} has no local anchor")
+            current, steps = member, 0
+            while current != frame.anchor:
+                link = control.parents.get(current)
+                if link is None:
+                    raise ControlGraphError(f"chain from {member} ends at {current}")
+                if link.parent != frame.anchor and link.parent not in members:
+                    raise ControlGraphError(
+                        f"robot {current} aligns to {link.parent}, outside its frame"
+                    )
+                current = link.parent
+                steps += 1
+                if steps > len(members) + 1:
+                    raise ControlGraphError(f"cycle through robot {member}")
+    extra = set(control.parents) - set(seen)
+    if extra:
+        raise ControlGraphError(f"local anchors given to non-members: {sorted(extra)}")

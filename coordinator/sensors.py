@@ -1,0 +1,311 @@
+"""Sensor models and robot types (thesis section 5.1, Tables 5 and 6) and edge derivation.
+
+A :class:`SensorModel` says what a sensor configuration costs (power in A, latency in ms), where
+it can see (field of view, range limits) and how wrong it is at a given distance. The error of a
+measurement has two independent components, matching how perception stacks report them:
+
+- ``range``: the error along the line of sight. For the Kinect it follows the calibration curve of
+  the thesis's Figure 3 -- smallest (about 10 mm) around 0.5--0.7 m, about 55 mm at 1.5 m -- and is
+  *biased*: the Kinect reads short by that amount, so averaging does not remove it. The USB camera
+  (the Kinect's RGB-only mode) grows from 30 to 150 mm over its range. The Hokuyo lasers follow
+  their data sheets (URG-04LX: 30 mm up to 1 m, then 3 % of the distance; UTM-30LX: 30 mm up to
+  10 m, then 50 mm) with unbiased noise.
+- ``bearing``: the lateral error ``distance * |bearing noise|``.
+
+Each component is given to the graph as a normal distribution of the error magnitude (mean and
+standard deviation of the thesis's curves; for unbiased noise the half-normal's moments). The same
+model drives the simulator's noisy detections (:meth:`SensorModel.sample_measurement`), so the
+errors a simulated team sees match the distributions the coordinator optimises over.
+
+:func:`derive_edges` builds the monitoring multigraph of a team from poses and robot types:
+which robot can sense which vertex, with which configurations.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from coordinator.graph import MonitoringEdge, Pose, Vertex
+from protocol.distributions import Constant, Distribution, Normal, Uniform
+
+__all__ = [
+    "DEFAULT_ROBOT_TYPES",
+    "SENSORS",
+    "RobotType",
+    "SensorModel",
+    "derive_edges",
+]
+
+_HALF_NORMAL_MEAN = math.sqrt(2.0 / math.pi)  # E|N(0, 1)|
+_HALF_NORMAL_STD = math.sqrt(1.0 - 2.0 / math.pi)  # std |N(0, 1)|
+_RANGE_TOLERANCE_M = 1e-9  # adjacent robots exactly at max range (Table 6 teams) are in range
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """One sensor configuration ``x`` of section 3.1 (a sensor plus a processing mode).
+
+    ``range_curve`` selects the range-error model: ``"kinect"`` (biased quadratic around an
+    optimum), ``"camera"`` (growing with distance), or ``"piecewise"`` (data-sheet steps).
+    """
+
+    name: str
+    power_a: float
+    latency_ms: tuple[float, float]
+    fov_rad: float
+    min_range_m: float
+    max_range_m: float
+    bearing_std_rad: float
+    range_curve: str
+    # kinect/camera: (min_error_m, optimum_m, curvature, max_error_m, std_base_m, std_slope)
+    # piecewise: (near_error_m, knee_m, far_fraction_or_m, far_is_fraction)
+    params: tuple[float, ...]
+    vertical_fov_rad: float = math.pi
+
+    # -- the error model -----------------------------------------------------------------
+    def range_error_mean_m(self, distance_m: float) -> float:
+        """Mean magnitude of the range error at ``distance_m``."""
+        if self.range_curve in ("kinect", "camera"):
+            low, optimum, curvature, high = self.params[:4]
+            return min(high, max(low, low + curvature * (distance_m - optimum) ** 2))
+        near, knee, far, is_fraction = self.params
+        if distance_m <= knee:
+            return near
+        return far * distance_m if is_fraction else far
+
+    def range_error_std_m(self, distance_m: float) -> float:
+        """Standard deviation of the range error magnitude at ``distance_m``."""
+        if self.range_curve in ("kinect", "camera"):
+            base, slope = self.params[4:6]
+            return base + slope * distance_m
+        return self.range_error_mean_m(distance_m) * _HALF_NORMAL_STD / _HALF_NORMAL_MEAN
+
+    def range_bias_m(self, distance_m: float) -> float:
+        """Signed systematic range error: the Kinect and camera read short by their mean error."""
+        if self.range_curve in ("kinect", "camera"):
+            return -self.range_error_mean_m(distance_m)
+        return 0.0
+
+    def range_noise_std_m(self, distance_m: float) -> float:
+        """Standard deviation of the random part of a range reading."""
+        if self.range_curve in ("kinect", "camera"):
+            return self.range_error_std_m(distance_m)
+        return self.range_error_mean_m(distance_m) / _HALF_NORMAL_MEAN
+
+    def error_distributions(self, distance_m: float) -> dict[str, Distribution]:
+        """The edge's error components at this distance (``range`` and ``bearing``)."""
+        lateral = distance_m * self.bearing_std_rad
+        return {
+            "range": Normal(
+                self.range_error_mean_m(distance_m), self.range_error_std_m(distance_m)
+            ),
+            "bearing": Normal(lateral * _HALF_NORMAL_MEAN, lateral * _HALF_NORMAL_STD),
+        }
+
+    def cost_distributions(self) -> dict[str, Distribution]:
+        """Cost factors: power (A, constant, from the data sheets) and latency (ms, uniform)."""
+        return {
+            "power_a": Constant(self.power_a),
+            "latency_ms": Uniform(*self.latency_ms),
+        }
+
+    # -- geometry --------------------------------------------------------------------------
+    def can_sense(self, observer: Pose, target: Pose) -> bool:
+        """Whether ``target`` is within range and field of view of a sensor facing ``yaw``."""
+        dx, dy, dz = target.x_m - observer.x_m, target.y_m - observer.y_m, target.z_m - observer.z_m
+        distance = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if (
+            not self.min_range_m - _RANGE_TOLERANCE_M
+            <= distance
+            <= self.max_range_m + _RANGE_TOLERANCE_M
+        ):
+            return False
+        bearing = _wrap(math.atan2(dy, dx) - observer.yaw_rad)
+        elevation = math.atan2(dz, math.hypot(dx, dy))
+        return (
+            abs(bearing) <= 0.5 * self.fov_rad + 1e-12
+            and abs(elevation) <= 0.5 * self.vertical_fov_rad + 1e-12
+        )
+
+    def sample_measurement(
+        self, distance_m: float, bearing_rad: float, rng: np.random.Generator
+    ) -> tuple[float, float]:
+        """A noisy ``(range_m, bearing_rad)`` reading of a target at this range and bearing."""
+        reading = (
+            distance_m
+            + self.range_bias_m(distance_m)
+            + rng.normal(0.0, self.range_noise_std_m(distance_m))
+        )
+        return max(0.0, reading), bearing_rad + rng.normal(0.0, self.bearing_std_rad)
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+SENSORS: Mapping[str, SensorModel] = {
+    model.name: model
+    for model in (
+        # Kinect RGB-D (Table 5, Figure 3): 1 A, 10-60 mm, 1.5 m for a 10 x 10 cm marker.
+        SensorModel(
+            "kinect_rgbd",
+            1.0,
+            (33.0, 50.0),
+            math.radians(57.0),
+            0.1,
+            1.5,
+            0.002,
+            "kinect",
+            (0.010, 0.6, 0.0556, 0.060, 0.002, 0.012),
+            vertical_fov_rad=math.radians(43.0),
+        ),
+        # USB camera / Kinect in RGB-only mode: 0.3 A, 30-150 mm, 1.5 m.
+        SensorModel(
+            "usb_camera",
+            0.3,
+            (33.0, 66.0),
+            math.radians(60.0),
+            0.1,
+            1.5,
+            0.002,
+            "camera",
+            (0.030, 0.1, 0.0612, 0.150, 0.005, 0.015),
+            vertical_fov_rad=math.radians(45.0),
+        ),
+        # Hokuyo URG-04LX: 0.5 A, 30 mm to 1 m then 3 % of the distance, 0.06-4 m, 240 degrees.
+        SensorModel(
+            "hokuyo_urg04lx",
+            0.5,
+            (100.0, 110.0),
+            math.radians(240.0),
+            0.06,
+            4.0,
+            0.003,
+            "piecewise",
+            (0.030, 1.0, 0.03, 1.0),
+            vertical_fov_rad=math.radians(10.0),
+        ),
+        # Hokuyo UTM-30LX: 0.7 A, 30 mm to 10 m then 50 mm, 0.1-30 m, 270 degrees.
+        SensorModel(
+            "hokuyo_utm30lx",
+            0.7,
+            (25.0, 30.0),
+            math.radians(270.0),
+            0.1,
+            30.0,
+            0.003,
+            "piecewise",
+            (0.030, 10.0, 0.050, 0.0),
+            vertical_fov_rad=math.radians(10.0),
+        ),
+    )
+}
+
+
+@dataclass(frozen=True)
+class RobotType:
+    """A robot type bundles the sensor configurations mounted on it (Table 6)."""
+
+    name: str
+    sensors: tuple[str, ...]
+
+
+DEFAULT_ROBOT_TYPES: Mapping[str, RobotType] = {
+    "type1": RobotType("type1", ("kinect_rgbd", "usb_camera", "hokuyo_urg04lx")),
+    "type2": RobotType("type2", ("hokuyo_urg04lx", "hokuyo_utm30lx")),
+    "type3": RobotType("type3", ("kinect_rgbd", "usb_camera", "hokuyo_utm30lx")),
+    "kinect": RobotType("kinect", ("kinect_rgbd",)),  # the Lizi robots of section 5
+}
+
+
+def _occluded(a: Pose, b: Pose, others: Sequence[Pose], radius_m: float) -> bool:
+    ax, ay, bx, by = a.x_m, a.y_m, b.x_m, b.y_m
+    vx, vy = bx - ax, by - ay
+    length2 = vx * vx + vy * vy
+    if length2 == 0.0:
+        return False
+    for other in others:
+        t = ((other.x_m - ax) * vx + (other.y_m - ay) * vy) / length2
+        if 0.0 < t < 1.0:
+            px, py = ax + t * vx - other.x_m, ay + t * vy - other.y_m
+            if px * px + py * py < radius_m * radius_m:
+                return True
+    return False
+
+
+def derive_edges(
+    vertices: Iterable[Vertex],
+    *,
+    robot_types: Mapping[str, RobotType] = DEFAULT_ROBOT_TYPES,
+    sensors: Mapping[str, SensorModel] = SENSORS,
+    occlusion_radius_m: float | None = None,
+) -> list[MonitoringEdge]:
+    """Monitoring edges of a team from poses and robot types.
+
+    Robot ``i`` gets an edge to vertex ``j`` for every sensor of its type that has ``j`` in range
+    and field of view (and, with ``occlusion_radius_m``, an unobstructed line of sight past the
+    other robots, modelled as discs of that radius), with that sensor's error distributions at
+    the true distance and its costs. Vertices without a pose are skipped as targets; robots
+    without a type or pose sense nothing.
+    """
+    placed = [v for v in vertices if v.pose is not None]
+    edges: list[MonitoringEdge] = []
+    robot_poses = [v.pose for v in placed if v.is_robot and v.pose is not None]
+    models_of: dict[str, list[SensorModel]] = {}
+    for observer in placed:
+        if observer.is_robot and observer.robot_type is not None:
+            kind = robot_types.get(observer.robot_type)
+            if kind is None:
+                raise KeyError(f"robot {observer.id}: unknown robot type {observer.robot_type!r}")
+            models_of[observer.id] = [sensors[name] for name in kind.sensors]
+    if not models_of:
+        return edges
+    # A uniform grid of cells as wide as the longest sensor range: only the 3 x 3 block of cells
+    # around an observer can hold targets, so large teams cost O(K * neighbours), not O(K^2).
+    cell = max(m.max_range_m for models in models_of.values() for m in models) + 1e-6
+    grid: dict[tuple[int, int], list[Vertex]] = {}
+    for target in placed:
+        assert target.pose is not None
+        grid.setdefault(
+            (math.floor(target.pose.x_m / cell), math.floor(target.pose.y_m / cell)), []
+        ).append(target)
+    for observer in placed:
+        models = models_of.get(observer.id)
+        if models is None or observer.pose is None:
+            continue
+        reach = max(m.max_range_m for m in models)
+        cx, cy = math.floor(observer.pose.x_m / cell), math.floor(observer.pose.y_m / cell)
+        nearby = [
+            t for dx in (-1, 0, 1) for dy in (-1, 0, 1) for t in grid.get((cx + dx, cy + dy), ())
+        ]
+        nearby.sort(key=lambda t: t.id)
+        for target in nearby:
+            if target.id == observer.id or target.pose is None:
+                continue
+            distance = observer.pose.distance_to(target.pose)
+            if distance > reach + _RANGE_TOLERANCE_M:
+                continue
+            visible = [m for m in models if m.can_sense(observer.pose, target.pose)]
+            if not visible:
+                continue
+            if occlusion_radius_m is not None:
+                blockers = [
+                    p for p in robot_poses if p is not observer.pose and p is not target.pose
+                ]
+                if _occluded(observer.pose, target.pose, blockers, occlusion_radius_m):
+                    continue
+            for model in visible:
+                edges.append(
+                    MonitoringEdge(
+                        observer.id,
+                        target.id,
+                        model.name,
+                        error=model.error_distributions(distance),
+                        cost=model.cost_distributions(),
+                    )
+                )
+    return edges

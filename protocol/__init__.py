@@ -1,0 +1,1 @@
+"""Wire contract of ctrlgraph: keys, messages, distributions, id order."""

@@ -1,0 +1,358 @@
+"""Probability distributions of edge costs and errors (thesis section 3.1).
+
+A monitoring edge carries, per cost factor and per error component, a distribution that is either
+parametric (``constant``, ``uniform``, ``normal``) or explicit (``empirical``: a list of samples).
+Each distribution knows its mean, its quantile function, the smallest value it can take and how
+to sample itself with an injected ``numpy.random.Generator``.
+
+The wire/file form is a plain map with a ``dist`` tag, for example
+``{"dist": "normal", "mean": 0.03, "std": 0.01}``; :func:`from_dict` validates it and
+:meth:`Distribution.to_dict` writes it back.
+
+>>> d = from_dict({"dist": "uniform", "low": 20, "high": 30})
+>>> d.mean(), d.quantile(0.5)
+(25.0, 25.0)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from statistics import NormalDist
+from typing import Any, ClassVar, TypeAlias
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "DISTRIBUTION_KINDS",
+    "Constant",
+    "Distribution",
+    "DistributionError",
+    "Empirical",
+    "Normal",
+    "Uniform",
+    "from_dict",
+    "sum_mean",
+    "sum_quantile",
+]
+
+FloatArray: TypeAlias = npt.NDArray[np.float64]
+
+_STANDARD_NORMAL = NormalDist()
+
+# Resolution of the numeric quantile of a sum of non-normal components: each continuous
+# component is represented by this many equally likely quantile midpoints, and an exact discrete
+# convolution is re-binned to at most ``_MAX_SUPPORT`` points.
+_DISCRETE_POINTS = 512
+_MAX_SUPPORT = 4096
+
+
+class DistributionError(ValueError):
+    """A distribution description is invalid; the message names the offending field."""
+
+
+def _finite(value: Any, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise DistributionError(f"{field} must be a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise DistributionError(f"{field} must be finite, got {value!r}")
+    return number
+
+
+def _check_alpha(alpha: float) -> None:
+    if not 0.0 <= alpha <= 1.0 or math.isnan(alpha):
+        raise ValueError(f"quantile level must be in [0, 1], got {alpha!r}")
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """Base class of all distributions; subclasses are frozen and hashable."""
+
+    kind: ClassVar[str] = ""
+
+    def mean(self) -> float:
+        """Expected value."""
+        raise NotImplementedError
+
+    def std(self) -> float:
+        """Standard deviation."""
+        raise NotImplementedError
+
+    def quantile(self, alpha: float) -> float:
+        """Smallest ``x`` with ``P(X <= x) >= alpha`` (exact for every kind)."""
+        raise NotImplementedError
+
+    def support_min(self) -> float:
+        """Smallest value the variable can take (``-inf`` for a normal with ``std > 0``)."""
+        raise NotImplementedError
+
+    def sample(self, rng: np.random.Generator, size: int) -> FloatArray:
+        """Draw ``size`` independent samples with the given generator."""
+        raise NotImplementedError
+
+    def to_dict(self) -> dict[str, Any]:
+        """The wire/file form, accepted back by :func:`from_dict`."""
+        raise NotImplementedError
+
+    def _discrete(self) -> tuple[FloatArray, FloatArray]:
+        """Support points and probabilities of a discrete approximation (for sums)."""
+        levels = (np.arange(_DISCRETE_POINTS, dtype=np.float64) + 0.5) / _DISCRETE_POINTS
+        points = np.array([self.quantile(float(a)) for a in levels], dtype=np.float64)
+        return points, np.full(_DISCRETE_POINTS, 1.0 / _DISCRETE_POINTS)
+
+
+@dataclass(frozen=True)
+class Constant(Distribution):
+    """A deterministic value."""
+
+    value: float
+    kind: ClassVar[str] = "constant"
+
+    def mean(self) -> float:  # noqa: D102
+        return self.value
+
+    def std(self) -> float:  # noqa: D102
+        return 0.0
+
+    def quantile(self, alpha: float) -> float:  # noqa: D102
+        _check_alpha(alpha)
+        return self.value
+
+    def support_min(self) -> float:  # noqa: D102
+        return self.value
+
+    def sample(self, rng: np.random.Generator, size: int) -> FloatArray:  # noqa: D102
+        return np.full(size, self.value, dtype=np.float64)
+
+    def to_dict(self) -> dict[str, Any]:  # noqa: D102
+        return {"dist": self.kind, "value": self.value}
+
+    def _discrete(self) -> tuple[FloatArray, FloatArray]:
+        return np.array([self.value]), np.array([1.0])
+
+
+@dataclass(frozen=True)
+class Uniform(Distribution):
+    """Uniform on ``[low, high]`` (thesis example: perception latency ``U(20, 30)`` ms)."""
+
+    low: float
+    high: float
+    kind: ClassVar[str] = "uniform"
+
+    def __post_init__(self) -> None:
+        if self.low > self.high:
+            raise DistributionError(f"low must be <= high, got low={self.low}, high={self.high}")
+
+    def mean(self) -> float:  # noqa: D102
+        return 0.5 * (self.low + self.high)
+
+    def std(self) -> float:  # noqa: D102
+        return (self.high - self.low) / math.sqrt(12.0)
+
+    def quantile(self, alpha: float) -> float:  # noqa: D102
+        _check_alpha(alpha)
+        return self.low + alpha * (self.high - self.low)
+
+    def support_min(self) -> float:  # noqa: D102
+        return self.low
+
+    def sample(self, rng: np.random.Generator, size: int) -> FloatArray:  # noqa: D102
+        return rng.uniform(self.low, self.high, size)
+
+    def to_dict(self) -> dict[str, Any]:  # noqa: D102
+        return {"dist": self.kind, "low": self.low, "high": self.high}
+
+
+@dataclass(frozen=True)
+class Normal(Distribution):
+    """Normal ``N(mean, std**2)``; ``std == 0`` is allowed and behaves as a constant."""
+
+    mu: float
+    sigma: float
+    kind: ClassVar[str] = "normal"
+
+    def __post_init__(self) -> None:
+        if self.sigma < 0:
+            raise DistributionError(f"std must be >= 0, got {self.sigma}")
+
+    def mean(self) -> float:  # noqa: D102
+        return self.mu
+
+    def std(self) -> float:  # noqa: D102
+        return self.sigma
+
+    def quantile(self, alpha: float) -> float:  # noqa: D102
+        _check_alpha(alpha)
+        if self.sigma == 0.0:
+            return self.mu
+        if alpha in (0.0, 1.0):
+            return -math.inf if alpha == 0.0 else math.inf
+        return self.mu + self.sigma * _STANDARD_NORMAL.inv_cdf(alpha)
+
+    def support_min(self) -> float:  # noqa: D102
+        return self.mu if self.sigma == 0.0 else -math.inf
+
+    def sample(self, rng: np.random.Generator, size: int) -> FloatArray:  # noqa: D102
+        return rng.normal(self.mu, self.sigma, size)
+
+    def to_dict(self) -> dict[str, Any]:  # noqa: D102
+        return {"dist": self.kind, "mean": self.mu, "std": self.sigma}
+
+
+@dataclass(frozen=True)
+class Empirical(Distribution):
+    """Explicit distribution: equally likely samples (for example from calibration runs)."""
+
+    samples: tuple[float, ...]
+    kind: ClassVar[str] = "empirical"
+
+    def __post_init__(self) -> None:
+        if not self.samples:
+            raise DistributionError("samples must hold at least one number")
+
+    def _sorted(self) -> FloatArray:
+        return np.sort(np.asarray(self.samples, dtype=np.float64))
+
+    def mean(self) -> float:  # noqa: D102
+        return float(np.mean(self.samples))
+
+    def std(self) -> float:  # noqa: D102
+        return float(np.std(self.samples))
+
+    def quantile(self, alpha: float) -> float:  # noqa: D102
+        _check_alpha(alpha)
+        ordered = self._sorted()
+        # Inverse of the empirical CDF: the smallest sample x with F(x) >= alpha.
+        index = max(0, math.ceil(alpha * len(ordered) - 1e-12) - 1)
+        return float(ordered[min(index, len(ordered) - 1)])
+
+    def support_min(self) -> float:  # noqa: D102
+        return float(min(self.samples))
+
+    def sample(self, rng: np.random.Generator, size: int) -> FloatArray:  # noqa: D102
+        return rng.choice(np.asarray(self.samples, dtype=np.float64), size=size, replace=True)
+
+    def to_dict(self) -> dict[str, Any]:  # noqa: D102
+        return {"dist": self.kind, "samples": list(self.samples)}
+
+    def _discrete(self) -> tuple[FloatArray, FloatArray]:
+        points, counts = np.unique(np.asarray(self.samples, dtype=np.float64), return_counts=True)
+        return points, counts / counts.sum()
+
+
+DISTRIBUTION_KINDS: tuple[str, ...] = ("constant", "uniform", "normal", "empirical")
+
+_FIELDS: dict[str, tuple[str, ...]] = {
+    "constant": ("value",),
+    "uniform": ("low", "high"),
+    "normal": ("mean", "std"),
+    "empirical": ("samples",),
+}
+
+
+def from_dict(data: Any) -> Distribution:
+    """Validate and build a distribution from its wire/file form.
+
+    Raises
+    ------
+    DistributionError
+        With a message naming the offending field (unknown ``dist``, missing or extra field,
+        non-finite number, ``std < 0``, ``low > high``, no samples).
+    """
+    if not isinstance(data, Mapping):
+        raise DistributionError(f"a distribution must be a map with a 'dist' field, got {data!r}")
+    kind = data.get("dist")
+    if kind not in _FIELDS:
+        raise DistributionError(
+            f"dist: unknown distribution {kind!r} (expected one of {', '.join(DISTRIBUTION_KINDS)})"
+        )
+    expected = _FIELDS[kind]
+    missing = [name for name in expected if name not in data]
+    if missing:
+        raise DistributionError(f"{kind}: missing field {missing[0]!r}")
+    extra = sorted(set(data) - set(expected) - {"dist"})
+    if extra:
+        raise DistributionError(f"{kind}: unexpected field {extra[0]!r}")
+    if kind == "constant":
+        return Constant(_finite(data["value"], "value"))
+    if kind == "uniform":
+        return Uniform(_finite(data["low"], "low"), _finite(data["high"], "high"))
+    if kind == "normal":
+        return Normal(_finite(data["mean"], "mean"), _finite(data["std"], "std"))
+    raw = data["samples"]
+    if isinstance(raw, str | bytes) or not isinstance(raw, Sequence):
+        raise DistributionError(f"samples must be a list of numbers, got {raw!r}")
+    return Empirical(tuple(_finite(v, f"samples[{k}]") for k, v in enumerate(raw)))
+
+
+def sum_mean(components: Sequence[Distribution]) -> float:
+    """Mean of a sum of independent components (the risk-neutral folded weight)."""
+    return math.fsum(c.mean() for c in components)
+
+
+def sum_quantile(components: Sequence[Distribution], alpha: float) -> float:
+    """``alpha``-quantile of the sum of independent components.
+
+    Exact when every component is normal or constant (the sum is normal) and when there is a
+    single component. Otherwise numeric: uniform and empirical parts are convolved as discrete
+    distributions (uniforms by 512 quantile midpoints), the normal part is kept exact as a
+    Gaussian mixture, and the CDF is inverted by bisection. The result is deterministic.
+    """
+    _check_alpha(alpha)
+    if not components:
+        return 0.0
+    if len(components) == 1:
+        return components[0].quantile(alpha)
+    normals = [c for c in components if isinstance(c, Normal | Constant)]
+    others = [c for c in components if not isinstance(c, Normal | Constant)]
+    mu = math.fsum(c.mean() for c in normals)
+    sigma = math.sqrt(math.fsum(c.std() ** 2 for c in normals))
+    if not others:
+        return Normal(mu, sigma).quantile(alpha)
+    points, probs = others[0]._discrete()
+    for component in others[1:]:
+        more_points, more_probs = component._discrete()
+        points = np.add.outer(points, more_points).ravel()
+        probs = np.multiply.outer(probs, more_probs).ravel()
+        points, probs = _rebin(points, probs)
+    points = points + mu
+    order = np.argsort(points, kind="stable")
+    points, probs = points[order], probs[order]
+    cumulative = np.cumsum(probs)
+    if sigma == 0.0:
+        index = int(np.searchsorted(cumulative, alpha - 1e-12, side="left"))
+        return float(points[min(index, len(points) - 1)])
+    if alpha in (0.0, 1.0):
+        return -math.inf if alpha == 0.0 else math.inf
+    from scipy.special import ndtr  # only the mixed numeric path needs it
+
+    def cdf(x: float) -> float:
+        return float(np.dot(probs, ndtr((x - points) / sigma)))
+
+    spread = 10.0 * sigma
+    low, high = float(points[0]) - spread, float(points[-1]) + spread
+    for _ in range(200):
+        middle = 0.5 * (low + high)
+        if cdf(middle) < alpha:
+            low = middle
+        else:
+            high = middle
+        if high - low <= 1e-12 * max(1.0, abs(middle)):
+            break
+    return 0.5 * (low + high)
+
+
+def _rebin(points: FloatArray, probs: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Merge a large discrete support into ``_MAX_SUPPORT // 4`` equal-mass quantile points."""
+    if len(points) <= _MAX_SUPPORT:
+        return points, probs
+    order = np.argsort(points, kind="stable")
+    points, probs = points[order], probs[order]
+    cumulative = np.cumsum(probs)
+    bins = _MAX_SUPPORT // 4
+    levels = (np.arange(bins) + 0.5) / bins
+    index = np.minimum(np.searchsorted(cumulative, levels, side="left"), len(points) - 1)
+    return points[index], np.full(bins, 1.0 / bins)

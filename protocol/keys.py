@@ -1,0 +1,106 @@
+"""Every Zenoh key expression of the ctrlgraph wire contract is built here, and nowhere else.
+
+Team names and robot ids become single key *chunks* (the text between two ``/``), so they are
+validated with :func:`validate_chunk`: non-empty, no ``/``, no wildcard or reserved characters
+(``*``, ``$``, ``?``, ``#``), not starting with ``@`` (Zenoh's admin and verbatim space) and no
+white space or control characters.
+
+>>> robot_key("demo", "7", "edges")
+'ctrlgraph/demo/robot/7/edges'
+"""
+
+from __future__ import annotations
+
+import re
+
+__all__ = [
+    "PREFIX",
+    "ROBOT_TOPICS",
+    "InvalidChunkError",
+    "alive_coordinator_key",
+    "alive_robot_key",
+    "control_graph_key",
+    "is_valid_chunk",
+    "parse_robot_key",
+    "robot_key",
+    "robot_wildcard",
+    "team_wildcard",
+    "validate_chunk",
+]
+
+PREFIX = "ctrlgraph"
+ROBOT_TOPICS: tuple[str, ...] = ("detections", "edges", "pose")
+
+_FORBIDDEN = re.compile(r"[/*$?#\s\x00-\x1f\x7f]")
+
+
+class InvalidChunkError(ValueError):
+    """A team name or id cannot be used as a single Zenoh key chunk."""
+
+
+def is_valid_chunk(text: str) -> bool:
+    """Whether ``text`` can stand as one chunk of a Zenoh key expression."""
+    return bool(text) and not text.startswith("@") and _FORBIDDEN.search(text) is None
+
+
+def validate_chunk(text: object, what: str = "id") -> str:
+    """Return ``text`` if it is a valid key chunk, else raise :class:`InvalidChunkError`."""
+    if not isinstance(text, str):
+        raise InvalidChunkError(f"{what} must be a string, got {text!r}")
+    if not is_valid_chunk(text):
+        raise InvalidChunkError(
+            f"{what} {text!r} is not a valid Zenoh key chunk "
+            "(non-empty; no '/', '*', '$', '?', '#', white space; must not start with '@')"
+        )
+    return text
+
+
+def robot_key(team: str, robot_id: str, topic: str) -> str:
+    """``ctrlgraph/<team>/robot/<id>/<topic>`` for topic in :data:`ROBOT_TOPICS`."""
+    if topic not in ROBOT_TOPICS:
+        raise ValueError(f"unknown robot topic {topic!r}")
+    return f"{PREFIX}/{validate_chunk(team, 'team')}/robot/{validate_chunk(robot_id)}/{topic}"
+
+
+def robot_wildcard(team: str, topic: str) -> str:
+    """``ctrlgraph/<team>/robot/*/<topic>``: one subscriber for the whole team."""
+    if topic not in ROBOT_TOPICS:
+        raise ValueError(f"unknown robot topic {topic!r}")
+    return f"{PREFIX}/{validate_chunk(team, 'team')}/robot/*/{topic}"
+
+
+def team_wildcard(team: str) -> str:
+    """``ctrlgraph/<team>/**``: everything a team says (for observers and recorders)."""
+    return f"{PREFIX}/{validate_chunk(team, 'team')}/**"
+
+
+def control_graph_key(team: str) -> str:
+    """``ctrlgraph/<team>/control_graph``: the coordinator's announcement (also a queryable)."""
+    return f"{PREFIX}/{validate_chunk(team, 'team')}/control_graph"
+
+
+def alive_robot_key(team: str, robot_id: str) -> str:
+    """Liveliness token of a robot's agent."""
+    return f"{PREFIX}/{validate_chunk(team, 'team')}/alive/robot/{validate_chunk(robot_id)}"
+
+
+def alive_coordinator_key(team: str, candidate_id: str) -> str:
+    """Liveliness token of a coordinator candidate."""
+    return (
+        f"{PREFIX}/{validate_chunk(team, 'team')}/alive/coordinator/{validate_chunk(candidate_id)}"
+    )
+
+
+def parse_robot_key(team: str, key: str) -> tuple[str, str] | None:
+    """``(robot_id, topic)`` for a key of this team's robot space, else ``None``."""
+    parts = key.split("/")
+    if (
+        len(parts) == 5
+        and parts[0] == PREFIX
+        and parts[1] == team
+        and parts[2] == "robot"
+        and parts[4] in ROBOT_TOPICS
+        and is_valid_chunk(parts[3])
+    ):
+        return parts[3], parts[4]
+    return None
