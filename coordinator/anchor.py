@@ -24,6 +24,7 @@ this same code on the same folded graph and gets the same anchor.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -51,8 +52,11 @@ TIE_RTOL = 1e-9
 _TIE_ATOL = 1e-12
 # Below this many candidates in a component every candidate is searched (no bookkeeping).
 _PRUNE_MIN_CANDIDATES = 48
-_PIVOTS = 6
-_BATCH = 4
+_PIVOTS = 6  # reverse pivot searches for the mean criterion
+_MAX_PIVOTS = 12  # more for max: the farthest pivot bounds an eccentricity directly
+_STORED_ROWS = 32  # full search rows kept for pointwise bounds (32 * K floats)
+_POINTWISE_ROWS = 4  # of which the nearest this many are used per candidate
+_POINTWISE_PIVOTS = True  # the pointwise bound also uses the reverse pivot columns
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -170,10 +174,12 @@ def _forward_bounds(
     x = row[members]
     values = row[robots]
     if criterion == "max":
-        return np.maximum(values.max() - x, 0.0)
+        bound: FloatArray = np.maximum(values.max() - x, 0.0)
+        return bound
     ordered, prefix = _sorted_prefix(values)
     k = np.searchsorted(ordered, x, side="right")
-    return (prefix[-1] - prefix[k]) - (len(ordered) - k) * x
+    bound = (prefix[-1] - prefix[k]) - (len(ordered) - k) * x
+    return bound
 
 
 def _reverse_bounds(
@@ -214,51 +220,97 @@ def _prune_component(
     stats: dict[int, CandidateStats],
     reach_count: int,
 ) -> None:
-    """Best-first search of one large source component with exact lower-bound pruning."""
+    """Best-first search of one large source component with exact lower-bound pruning.
+
+    Three layers of bounds, cheapest first:
+
+    - after each search, *summed* bounds for every member at once (sorted prefix sums,
+      O(K log K));
+    - before searching a member, its *pointwise* bound: per robot ``i`` the largest of
+      ``d(w, i) - d(w, v)`` over the stored rows ``w`` nearest to it and ``d(v, t) - d(i, t)``
+      over the reverse pivots ``t``, then summed (O(K * rows), far tighter near the centre);
+    - for ``max``, the search itself is cut at the incumbent's value.
+    """
     criterion = incumbent.criterion
     robots = np.flatnonzero(reach & is_robot)
+    robot_position = np.full(search.n, -1, dtype=np.int64)
+    robot_position[robots] = np.arange(len(robots))
     m = len(members)
     lower = np.zeros(m)
     estimate = np.zeros(m)
     # Reverse pivots spread by farthest-point sampling over the reached robots (deterministic).
+    pivot_count = min(_PIVOTS if criterion == "mean" else _MAX_PIVOTS, len(robots))
     pivots: list[int] = [int(robots[0])]
+    columns: list[FloatArray] = []
     nearest = np.full(len(robots), np.inf)
-    for _ in range(min(_PIVOTS, len(robots))):
+    while True:
         column = search.reverse_distances([pivots[-1]])[0]
+        columns.append(column[robots])
         lower = np.maximum(lower, _reverse_bounds(column, robots, members, criterion))
         estimate += column[members]
         nearest = np.minimum(nearest, column[robots])
         far = int(np.argmax(nearest))
-        if nearest[far] <= 0.0 or len(pivots) == min(_PIVOTS, len(robots)):
+        if nearest[far] <= 0.0 or len(pivots) == pivot_count:
             break
         pivots.append(int(robots[far]))
+    pivot_block = np.vstack(columns)  # d(i, t): pivots x robots
     # Ordering key: the bound, or (for mean) the pivot estimate of the total when larger.
-    scale = len(robots) / len(pivots)
+    priority = (
+        lower if criterion == "max" else np.maximum(lower, estimate * (len(robots) / len(pivots)))
+    )
+    stored = np.empty((_STORED_ROWS, len(robots)))  # d(w, i) of recent full searches w
+    stored_count = searched = 0
     done = np.zeros(m, dtype=np.bool_)
-    while True:
-        priority = lower if criterion == "max" else np.maximum(lower, estimate * scale)
-        open_ = np.flatnonzero(~done & (lower <= incumbent.cut))
-        if not len(open_):
-            break
-        chosen = open_[np.lexsort((open_, priority[open_]))[:_BATCH]]
-        done[chosen] = True
-        limit = incumbent.cut if criterion == "max" else math.inf
-        rows = search.distances(members[chosen], limit=limit)
-        for row, position in zip(rows, chosen.tolist(), strict=True):
-            v = int(members[position])
-            reached = np.isfinite(row[robots])
-            if not reached.all():  # a cut max-search: some robot lies beyond the incumbent
-                lower[position] = max(float(lower[position]), limit)
+    heap = _order(priority, lower, done)
+    while heap:
+        _, position = heapq.heappop(heap)
+        if done[position] or lower[position] > incumbent.cut:
+            continue
+        done[position] = True
+        v = int(members[position])
+        pv = int(robot_position[v])
+        if stored_count and pv >= 0:
+            rows = stored[:stored_count]
+            if stored_count > _POINTWISE_ROWS:
+                rows = rows[np.argpartition(rows[:, pv], _POINTWISE_ROWS)[:_POINTWISE_ROWS]]
+            pointwise = (rows - rows[:, pv, None]).max(axis=0)
+            if _POINTWISE_PIVOTS:
+                np.maximum(
+                    pointwise, (pivot_block[:, pv, None] - pivot_block).max(axis=0), out=pointwise
+                )
+            np.maximum(pointwise, 0.0, out=pointwise)
+            bound = float(pointwise.sum()) if criterion == "mean" else float(pointwise.max())
+            lower[position] = max(float(lower[position]), bound)
+            if lower[position] > incumbent.cut:
                 stats[v] = CandidateStats(reach_count, lower_bound=float(lower[position]))
                 continue
-            values = row[robots]
-            total, largest = float(values.sum()), float(values.max())
-            stats[v] = CandidateStats(reach_count, total, largest)
-            incumbent.offer(total, largest)
-            lower = np.maximum(lower, _forward_bounds(row, robots, members, criterion))
+        limit = incumbent.cut if criterion == "max" else math.inf
+        row = search.distances([v], limit=limit)[0]
+        values = row[robots]
+        if not np.isfinite(values).all():  # a cut max-search: a robot lies beyond the incumbent
+            lower[position] = max(float(lower[position]), limit)
+            stats[v] = CandidateStats(reach_count, lower_bound=float(lower[position]))
+            continue
+        total, largest = float(values.sum()), float(values.max())
+        stats[v] = CandidateStats(reach_count, total, largest)
+        incumbent.offer(total, largest)
+        np.maximum(lower, _forward_bounds(row, robots, members, criterion), out=lower)
+        stored[searched % _STORED_ROWS] = values  # a ring: the oldest row goes first
+        searched += 1
+        stored_count = min(searched, _STORED_ROWS)
+        heap = _order(priority, lower, done)
     for position in np.flatnonzero(~done).tolist():
         v = int(members[position])
         stats[v] = CandidateStats(reach_count, lower_bound=float(lower[position]))
+
+
+def _order(priority: FloatArray, lower: FloatArray, done: BoolArray) -> list[tuple[float, int]]:
+    """A heap of the open members by (max(bound, priority), position)."""
+    open_ = np.flatnonzero(~done)
+    keys = np.maximum(lower, priority)[open_]
+    heap = list(zip(keys.tolist(), open_.tolist(), strict=True))
+    heapq.heapify(heap)
+    return heap
 
 
 def select_primary(

@@ -98,7 +98,8 @@ class SearchGraph:
     def reachable(self, source: int) -> npt.NDArray[np.bool_]:
         """Mask of the vertices reachable from ``source`` (itself included)."""
         if self.is_dense:
-            return np.isfinite(self._matrix()[source])
+            mask: npt.NDArray[np.bool_] = np.isfinite(self._matrix()[source])
+            return mask
         from scipy.sparse.csgraph import breadth_first_order
 
         order = breadth_first_order(

@@ -66,7 +66,11 @@ def _identifier(value: Any, where: str) -> str:
 def _pose(value: Any, where: str) -> Pose | None:
     if value is None:
         return None
-    if isinstance(value, str | bytes) or not isinstance(value, Sequence) or len(value) not in (3, 4):
+    if (
+        isinstance(value, str | bytes)
+        or not isinstance(value, Sequence)
+        or len(value) not in (3, 4)
+    ):
         raise TeamFileError(f"{where}: pose must be [x, y, yaw] or [x, y, z, yaw], got {value!r}")
     numbers = []
     for k, item in enumerate(value):
@@ -152,9 +156,8 @@ def parse_team(data: Any, *, source: str = "<memory>") -> Team:
             seen[vertex_id] = f"{key}[{k}]"
             robot_type = entry.get("type")
             if robot_type is not None and robot_type not in types:
-                raise TeamFileError(
-                    f"{where}: unknown robot type {robot_type!r} (known: {', '.join(sorted(types))})"
-                )
+                known = ", ".join(sorted(types))
+                raise TeamFileError(f"{where}: unknown robot type {robot_type!r} (known: {known})")
             vertices.append(
                 Vertex(
                     vertex_id,
@@ -191,9 +194,7 @@ def parse_team(data: Any, *, source: str = "<memory>") -> Team:
         if source == target:
             raise TeamFileError(f"{where}: a robot does not monitor itself")
         if (source, target, config) in triples:
-            raise TeamFileError(
-                f"{where}: duplicate of edges[{triples[(source, target, config)]}]"
-            )
+            raise TeamFileError(f"{where}: duplicate of edges[{triples[(source, target, config)]}]")
         triples[(source, target, config)] = k
         error = _distributions(entry["error"], f"{where}: error")
         if not error:
@@ -237,5 +238,7 @@ def load_team_file(path: str | Path) -> Team:
         else:
             data = json.loads(raw)
     except (ValueError, UnicodeDecodeError) as err:
-        raise TeamFileError(f"{path}: not valid {path.suffix.lstrip('.') or 'JSON'}: {err}") from err
+        raise TeamFileError(
+            f"{path}: not valid {path.suffix.lstrip('.') or 'JSON'}: {err}"
+        ) from err
     return parse_team(data, source=str(path))

@@ -171,10 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``ctrlgraph`` command line; returns the exit status."""
     parser = _build_parser()
     args = parser.parse_args(argv)
-    if args.command == "select":
-        return _select(args)
-    parser.error(f"unknown command {args.command!r}")
-    return 2  # pragma: no cover
+    handlers = {"select": _select}
+    return handlers[args.command](args)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "ctrlgraph" / "examples"
 
 
 @pytest.fixture
-def example() -> "type[_Examples]":
+def example() -> type[_Examples]:
     return _Examples
 
 

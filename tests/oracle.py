@@ -26,7 +26,10 @@ def reversed_graph(team: MonitoringMultigraph, objective: str = "error") -> nx.D
             weight = 1.0
         else:
             weight = edge.cost[objective.removeprefix("cost:")].mean()
-        if not graph.has_edge(edge.target, edge.source) or weight < graph[edge.target][edge.source]["weight"]:
+        if (
+            not graph.has_edge(edge.target, edge.source)
+            or weight < graph[edge.target][edge.source]["weight"]
+        ):
             graph.add_edge(edge.target, edge.source, weight=weight)
     return graph
 

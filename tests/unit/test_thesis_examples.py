@@ -58,7 +58,13 @@ def test_line3_min_id_picks_1_and_optimal_picks_2(example) -> None:
 def test_zigzag6_optimal_anchor_3_brings_robot_6_from_five_hops_to_three(example) -> None:
     team = example.team("zigzag6")
     assert sensing(team) == {
-        ("1", "2"), ("2", "1"), ("2", "3"), ("3", "2"), ("4", "3"), ("5", "4"), ("6", "5")
+        ("1", "2"),
+        ("2", "1"),
+        ("2", "3"),
+        ("3", "2"),
+        ("4", "3"),
+        ("5", "4"),
+        ("6", "5"),
     }
     optimal = build_control_graph(team.graph)
     baseline = build_control_graph(team.graph, strategy="min-id")
@@ -115,7 +121,9 @@ def test_landmark_anchors_the_team_and_is_never_summed(example) -> None:
     total = sum(control.path_value[r] for r in ("1", "2", "3", "4"))
     assert control.candidates["L1"].mean == pytest.approx(total / 4)
     # A landmark is a local anchor only as the global anchor of its frame.
-    assert all(link.parent != "L1" or robot in ("1", "2", "3") for robot, link in control.parents.items())
+    assert all(
+        link.parent != "L1" or robot in ("1", "2", "3") for robot, link in control.parents.items()
+    )
 
 
 def test_landmark_loses_to_a_better_robot() -> None:

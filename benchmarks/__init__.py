@@ -1,0 +1,1 @@
+"""ctrlgraph benchmarks: ``./run bench`` (or ``python -m benchmarks``)."""
