@@ -359,17 +359,19 @@ def select_primary(
         for v, (count, total, largest) in _evaluate_all(search, range(graph.n), is_robot).items():
             stats[v] = CandidateStats(count, total, largest)
     else:
+        # With the dense backend every row is already computed: pruning would only cost time.
+        prune = not search.is_dense
         small = [
             v
             for members, _ in winners
-            if len(members) < _PRUNE_MIN_CANDIDATES
+            if not prune or len(members) < _PRUNE_MIN_CANDIDATES
             for v in members.tolist()
         ]
         for v, (count, total, largest) in _evaluate_all(search, small, is_robot).items():
             stats[v] = CandidateStats(count, total, largest)
             incumbent.offer(total, largest)
         for members, mask in winners:
-            if len(members) >= _PRUNE_MIN_CANDIDATES:
+            if prune and len(members) >= _PRUNE_MIN_CANDIDATES:
                 _prune_component(search, members, mask, is_robot, incumbent, stats, best_reach)
     anchor = choose(criterion, stats, [v for members, _ in winners for v in members.tolist()])
     reach = next(mask for members, mask in winners if anchor in set(members.tolist()))

@@ -56,6 +56,18 @@ class SearchGraph:
             self._dense = dist
         return self._dense
 
+    def _bellman_ford(self, source: int) -> FloatArray:
+        """One source on a small graph: vectorised relaxation rounds, no n x n matrix."""
+        distance = np.full(self.n, np.inf)
+        distance[source] = 0.0
+        for _ in range(self.n):
+            relaxed = distance.copy()
+            np.minimum.at(relaxed, self.dst, distance[self.src] + self.weight)
+            if np.array_equal(relaxed, distance):
+                break
+            distance = relaxed
+        return distance
+
     # -- sparse backend ------------------------------------------------------------------
     def _sparse(self, transpose: bool = False) -> Any:
         if self._csr is None:
@@ -76,7 +88,10 @@ class SearchGraph:
         """``out[a, v]`` = distance from ``sources[a]`` to ``v`` (``inf`` if beyond ``limit``)."""
         rows = np.asarray(sources, dtype=np.int64)
         if self.is_dense:
-            out = self._matrix()[rows].copy()
+            if self._dense is None and len(rows) == 1:
+                out = self._bellman_ford(int(rows[0]))[None, :]
+            else:
+                out = self._matrix()[rows].copy()
             if math.isfinite(limit):
                 out[out > limit] = np.inf
             return out
