@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = {"anchor": "benchmarks.anchor"}
+BENCHMARKS = {"anchor": "benchmarks.anchor", "select_process": "benchmarks.select_process"}
 
 
 def main(argv: list[str]) -> int:

@@ -52,6 +52,8 @@ TIE_RTOL = 1e-9
 _TIE_ATOL = 1e-12
 # Below this many candidates in a component every candidate is searched (no bookkeeping).
 _PRUNE_MIN_CANDIDATES = 48
+# Below this many (vertices x candidates) all candidates are searched in one batched call.
+_EXHAUSTIVE_MAX_WORK = 40_000
 _PIVOTS = 6  # reverse pivot searches for the mean criterion
 _MAX_PIVOTS = 12  # more for max: the farthest pivot bounds an eccentricity directly
 _STORED_ROWS = 32  # full search rows kept for pointwise bounds (32 * K floats)
@@ -359,8 +361,10 @@ def select_primary(
         for v, (count, total, largest) in _evaluate_all(search, range(graph.n), is_robot).items():
             stats[v] = CandidateStats(count, total, largest)
     else:
-        # With the dense backend every row is already computed: pruning would only cost time.
-        prune = not search.is_dense
+        # With the dense backend every row is already computed, and on small sparse graphs one
+        # batched search of every candidate is cheaper than the bookkeeping: no pruning there.
+        work = graph.n * sum(len(members) for members, _ in winners)
+        prune = not search.is_dense and work > _EXHAUSTIVE_MAX_WORK
         small = [
             v
             for members, _ in winners

@@ -161,7 +161,12 @@ def _geometric(seed: int, n: int, omni: bool) -> MonitoringMultigraph:
 @pytest.mark.parametrize(
     ("seed", "n", "omni"), [(1, 150, True), (2, 260, True), (3, 200, False), (4, 320, True)]
 )
-def test_pruned_search_on_large_teams_matches_networkx(criterion, seed, n, omni) -> None:
+def test_pruned_search_on_large_teams_matches_networkx(
+    criterion, seed, n, omni, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from coordinator import anchor
+
+    monkeypatch.setattr(anchor, "_EXHAUSTIVE_MAX_WORK", 0)  # prune whatever the size
     team = _geometric(seed, n, omni)
     control = build_control_graph(team, criterion=criterion)
     validate_control_graph(control)
