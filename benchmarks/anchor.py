@@ -100,6 +100,38 @@ def ours(graph: FoldedGraph, criterion: str) -> tuple[int, float]:
     return selection.anchor, stat.sum if criterion == "mean" else stat.max
 
 
+def _row(layout: str, graph: FoldedGraph, criterion: str, args: argparse.Namespace) -> str:
+    k = graph.n
+    repeats = 20 if k <= 300 else 5 if k <= 1000 else 2
+    t_ours, (_, value_ours) = _timed(lambda: ours(graph, criterion), repeats=repeats)
+    t_full, _ = _timed(
+        lambda: control_graph_from_folded(graph, criterion=criterion),  # type: ignore[arg-type]
+        repeats=max(1, repeats // 2),
+    )
+    mem_ours = _peak_mib(lambda: ours(graph, criterion))
+    values = [value_ours]
+    dense = nx_time = dense_ratio = nx_ratio = mem_dense = "-"
+    if k <= args.dense_max:
+        once = 1 if k > 1000 else repeats
+        t_dense, (_, value_dense) = _timed(lambda: dense_scipy(graph, criterion), repeats=once)
+        values.append(value_dense)
+        dense, dense_ratio = f"{t_dense * 1e3:.2f}ms", f"{t_dense / t_ours:.0f}x"
+        if k <= 3000:
+            mem_dense = f"{_peak_mib(lambda: dense_scipy(graph, criterion)):.1f}MiB"
+        else:  # the K x K result and its masked copy; tracing 1.5 GiB would take minutes
+            mem_dense = f"~{k * k * 8 * 2 / 2**20:.0f}MiB"
+    if k <= args.networkx_max:
+        t_nx, (_, value_nx) = _timed(lambda: with_networkx(graph, criterion), repeats=1)
+        values.append(value_nx)
+        nx_time, nx_ratio = f"{t_nx * 1e3:.1f}ms", f"{t_nx / t_ours:.0f}x"
+    same = all(math.isclose(v, values[0], rel_tol=1e-9, abs_tol=1e-12) for v in values)
+    return (
+        f"{layout:<6} {k:>6} {criterion:<5} {t_ours * 1e3:>10.3f}ms {t_full * 1e3:>8.2f}ms "
+        f"{dense:>12} {dense_ratio:>7} {nx_time:>10} {nx_ratio:>7} {mem_ours:>7.1f}MiB "
+        f"{mem_dense:>10} {'yes' if same else 'NO'}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="benchmarks anchor", description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=int, nargs="*", default=list(SIZES))
@@ -111,47 +143,15 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [k for k in args.sizes if not args.quick or k <= 1000]
     print("exact optimal anchor; times are best of repeats; ratio = baseline time / ours")
     print(
-        f"{'team':<6} {'K':>6} {'crit':<5} {'ours anchor':>12} {'ours full':>10} {'scipy-dense':>12} "
-        f"{'ratio':>7} {'networkx':>10} {'ratio':>7} {'mem ours':>9} {'mem dense':>10} same"
+        f"{'team':<6} {'K':>6} {'crit':<5} {'ours anchor':>12} {'ours full':>10} "
+        f"{'scipy-dense':>12} {'ratio':>7} {'networkx':>10} {'ratio':>7} {'mem ours':>9} "
+        f"{'mem dense':>10} same"
     )
     for layout, fov in (("fov", math.radians(240.0)), ("omni", 2 * math.pi)):
         for k in sizes:
             graph = random_team(k, seed=args.seed + k, fov_rad=fov)
-            repeats = 20 if k <= 300 else 5 if k <= 1000 else 2
             for criterion in ("mean", "max"):
-                t_ours, (v_ours, value_ours) = _timed(
-                    lambda: ours(graph, criterion), repeats=repeats
-                )
-                t_full, _ = _timed(
-                    lambda: control_graph_from_folded(graph, criterion=criterion),  # type: ignore[arg-type]
-                    repeats=max(1, repeats // 2),
-                )
-                mem_ours = _peak_mib(lambda: ours(graph, criterion))
-                values = [value_ours]
-                dense = nx_time = "-"
-                dense_ratio = nx_ratio = "-"
-                mem_dense = "-"
-                if k <= args.dense_max:
-                    t_dense, (_, value_dense) = _timed(
-                        lambda: dense_scipy(graph, criterion), repeats=1 if k > 1000 else repeats
-                    )
-                    values.append(value_dense)
-                    dense, dense_ratio = f"{t_dense * 1e3:.2f}ms", f"{t_dense / t_ours:.0f}x"
-                    if k <= 3000:
-                        mem_dense = f"{_peak_mib(lambda: dense_scipy(graph, criterion)):.1f}MiB"
-                    else:
-                        mem_dense = f"~{k * k * 8 * 2 / 2**20:.0f}MiB"
-                if k <= args.networkx_max:
-                    t_nx, (_, value_nx) = _timed(lambda: with_networkx(graph, criterion), repeats=1)
-                    values.append(value_nx)
-                    nx_time, nx_ratio = f"{t_nx * 1e3:.1f}ms", f"{t_nx / t_ours:.0f}x"
-                same = all(math.isclose(v, values[0], rel_tol=1e-9, abs_tol=1e-12) for v in values)
-                print(
-                    f"{layout:<6} {k:>6} {criterion:<5} {t_ours * 1e3:>10.3f}ms {t_full * 1e3:>8.2f}ms "
-                    f"{dense:>12} {dense_ratio:>7} {nx_time:>10} {nx_ratio:>7} {mem_ours:>7.1f}MiB "
-                    f"{mem_dense:>10} {'yes' if same else 'NO'}",
-                    flush=True,
-                )
+                print(_row(layout, graph, criterion, args), flush=True)
     return 0
 
 

@@ -57,9 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         for path in (EXAMPLES / "zigzag6.json", EXAMPLES / "hetero9-line.json", grid):
             command = [sys.executable, "-m", "ctrlgraph", "select", str(path), "--json"]
             ours = _median_s(command, args.repeats)
-            print(
-                f"ctrlgraph select {path.name:<18} {ours * 1e3:6.0f} ms  ratio {ours / baseline:.2f}x baseline"
-            )
+            ratio = ours / baseline
+            print(f"ctrlgraph select {path.name:<18} {ours * 1e3:6.0f} ms  {ratio:.2f}x baseline")
     return 0
 
 
