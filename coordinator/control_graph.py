@@ -200,13 +200,26 @@ class _FrameResult:
     totals: dict[int, float] | None = None
 
 
+def _fixed_anchor(graph: FoldedGraph, strategy: AnchorStrategy, override: str | None) -> int | None:
+    """The anchor imposed by the strategy or the caller, if any (positions = natural order)."""
+    if override is not None and override in graph.ids:
+        return graph.ids.index(override)
+    if strategy == "min-id":
+        return int(np.flatnonzero(graph.is_robot)[0])
+    return None
+
+
 def _accumulating_frame(
-    graph: FoldedGraph, criterion: Criterion, strategy: AnchorStrategy, evaluate_all: bool
+    graph: FoldedGraph,
+    criterion: Criterion,
+    strategy: AnchorStrategy,
+    evaluate_all: bool,
+    override: str | None = None,
 ) -> _FrameResult:
     search = SearchGraph(graph.n, graph.src, graph.dst, graph.weight)
-    if strategy == "min-id":
-        robots = np.flatnonzero(graph.is_robot)
-        anchor = int(robots[0])  # positions follow natural id order
+    fixed = _fixed_anchor(graph, strategy, override)
+    if fixed is not None:
+        anchor = fixed
         distance_row = search.distances([anchor])[0]
         reach = np.isfinite(distance_row)
         stats = None
@@ -238,13 +251,17 @@ def _arborescence_for(
 
 
 def _non_accumulating_frame(
-    graph: FoldedGraph, criterion: Criterion, strategy: AnchorStrategy, evaluate_all: bool
+    graph: FoldedGraph,
+    criterion: Criterion,
+    strategy: AnchorStrategy,
+    evaluate_all: bool,
+    override: str | None = None,
 ) -> _FrameResult:
     """Frame for a non-accumulating factor: the candidate whose arborescence costs least."""
     search = SearchGraph(graph.n, graph.src, graph.dst, graph.weight)
-    robots = np.flatnonzero(graph.is_robot)
-    if strategy == "min-id":
-        anchor = int(robots[0])
+    fixed = _fixed_anchor(graph, strategy, override)
+    if fixed is not None:
+        anchor = fixed
         reach = search.reachable(anchor)
         links, total = _arborescence_for(graph, anchor, reach)
         return _arborescence_result(graph, anchor, reach, links, total, None, None)
@@ -327,8 +344,13 @@ def control_graph_from_folded(
     policy: RiskPolicy | None = None,
     strategy: AnchorStrategy = "optimal",
     evaluate_all: bool = False,
+    anchor: str | None = None,
 ) -> ControlGraph:
-    """Frames, anchors and trees for an already folded G'_K (see :func:`build_control_graph`)."""
+    """Frames, anchors and trees for an already folded G'_K (see :func:`build_control_graph`).
+
+    ``anchor`` imposes the primary frame's anchor (the coordinator's hysteresis keeps the current
+    one this way); its frame is then the robots it reaches, and the rest get frames as usual.
+    """
     objective = objective or Objective()
     policy = policy or RiskPolicy()
     if graph.robot_count == 0:
@@ -344,7 +366,7 @@ def control_graph_from_folded(
         positions = np.flatnonzero(remaining)
         sub = graph if first else graph.restricted(remaining)
         make = _accumulating_frame if objective.accumulating else _non_accumulating_frame
-        result = make(sub, criterion, strategy, evaluate_all and first)
+        result = make(sub, criterion, strategy, evaluate_all and first, anchor if first else None)
         if first and result.stats is not None:
             for v, stat in sorted(result.stats.items()):
                 report = _report(stat, robot_total)

@@ -64,6 +64,9 @@ def _build_parser() -> argparse.ArgumentParser:
         f"or all up to {EVALUATE_ALL_MAX_VERTICES} vertices (auto, default)",
     )
     select.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    from ctrlgraph.runtime_cli import add_runtime_commands
+
+    parser.set_defaults(handlers={"select": _select, **add_runtime_commands(commands)})
     return parser
 
 
@@ -171,8 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``ctrlgraph`` command line; returns the exit status."""
     parser = _build_parser()
     args = parser.parse_args(argv)
-    handlers = {"select": _select}
-    return handlers[args.command](args)
+    return int(args.handlers[args.command](args))
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ on every peer.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 
 __all__ = ["natural_key", "natural_sorted"]
 
@@ -28,6 +29,6 @@ def natural_key(identifier: str) -> tuple[tuple[tuple[int, int, str], ...], str]
     return tuple(parts), identifier
 
 
-def natural_sorted(identifiers: list[str] | set[str] | tuple[str, ...]) -> list[str]:
+def natural_sorted(identifiers: Iterable[str]) -> list[str]:
     """The ids in natural order."""
     return sorted(identifiers, key=natural_key)

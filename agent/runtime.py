@@ -1,0 +1,255 @@
+"""The asyncio shell around the sans-IO cores: feeds events in, carries commands out.
+
+:class:`Node` runs, over one :class:`~protocol.transport.Transport`, an :class:`AgentCore` (a
+robot), a :class:`CoordinatorCore` (a coordinator candidate), or both. It owns every
+subscription, the liveliness tokens, the queryable and the tick timer; it decodes every payload
+with :func:`protocol.messages.decode` and checks that the robot id in a body matches its key.
+Anything malformed or hostile is a :class:`RemoteProtocolError`: counted per sender in
+:attr:`Node.rejected`, logged once per sender and kind of fault, and dropped -- the cores never
+see it, so their state is untouched.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from agent import core as agent_core
+from agent.core import AgentConfig, AgentCore
+from coordinator import core as coord_core
+from coordinator.core import CoordinatorConfig, CoordinatorCore
+from protocol import keys
+from protocol.commands import LogLine, Publish
+from protocol.ids import natural_sorted
+from protocol.messages import (
+    ControlGraphMessage,
+    Detections,
+    Edges,
+    Message,
+    Pose,
+    RemoteProtocolError,
+    decode,
+)
+from protocol.transport import Closeable, Transport
+
+__all__ = ["DEFAULT_TICK_S", "Node", "NodeStats"]
+
+DEFAULT_TICK_S = 0.05
+STARTUP_QUERY_TIMEOUT_S = 0.5
+
+
+@dataclass
+class NodeStats:
+    """Counters a test or an operator can read."""
+
+    received: collections.Counter[str] = field(default_factory=collections.Counter)
+    rejected: collections.Counter[str] = field(default_factory=collections.Counter)
+    published: collections.Counter[str] = field(default_factory=collections.Counter)
+
+
+class Node:
+    """One process's participation in a team (see the module docstring)."""
+
+    def __init__(
+        self,
+        transport: Transport,
+        *,
+        team: str,
+        agent: AgentConfig | None = None,
+        coordinator: CoordinatorConfig | None = None,
+        clock: Callable[[], float] = time.time,
+        tick_s: float = DEFAULT_TICK_S,
+        logger: logging.Logger | None = None,
+    ) -> None:
+        if agent is None and coordinator is None:
+            raise ValueError("a node runs an agent, a coordinator candidate, or both")
+        self.transport = transport
+        self.team = team
+        self.agent = AgentCore(agent) if agent is not None else None
+        self.coordinator = CoordinatorCore(coordinator) if coordinator is not None else None
+        self.name = agent.robot_id if agent is not None else coordinator.candidate_id  # type: ignore[union-attr]
+        self.clock = clock
+        self.tick_s = tick_s
+        self.log = logger or logging.getLogger(f"ctrlgraph.node.{self.name}")
+        self.stats = NodeStats()
+        self._complained: set[tuple[str, str]] = set()
+        self._handles: list[Closeable] = []
+        self._live_robots: set[str] = set()
+        self._live_candidates: set[str] = set()
+        self._stopped = asyncio.Event()
+        self._listeners: list[Callable[[str, Message], None]] = []
+
+    # -- observers (tests, the up/watch commands) -------------------------------------------
+    def add_listener(self, listener: Callable[[str, Message], None]) -> None:
+        """Call ``listener(key, message)`` for every valid message this node receives."""
+        self._listeners.append(listener)
+
+    # -- commands -----------------------------------------------------------------------------
+    def _carry_out(self, commands: list[Publish | LogLine]) -> None:
+        for command in commands:
+            if isinstance(command, Publish):
+                self.transport.publish(command.key, command.payload)
+                self.stats.published[command.key.rsplit("/", 1)[-1]] += 1
+            else:
+                level = getattr(logging, command.level.upper(), logging.INFO)
+                self.log.log(level, "[%s] %s", self.name, command.text)
+
+    def _agent(self, event: agent_core.Event) -> None:
+        if self.agent is not None:
+            self._carry_out(list(self.agent.handle(event)))
+
+    def _coordinator(self, event: coord_core.CoordinatorEvent) -> None:
+        if self.coordinator is not None:
+            self._carry_out(list(self.coordinator.handle(event)))
+
+    # -- inbound ------------------------------------------------------------------------------
+    def _reject(self, key: str, error: Exception) -> None:
+        sender = key
+        self.stats.rejected[sender] += 1
+        fault = str(error).split(":", 1)[0]
+        if (sender, fault) not in self._complained:
+            self._complained.add((sender, fault))
+            self.log.warning(
+                "[%s] dropped a malformed message on %s: %s (further ones are only counted)",
+                self.name,
+                key,
+                error,
+            )
+
+    def _decode(self, key: str, payload: bytes, expected: str) -> Message | None:
+        try:
+            message = decode(payload, expected=expected)
+            parsed = keys.parse_robot_key(self.team, key)
+            robot = getattr(message, "robot", None)
+            if parsed is not None and robot is not None and parsed[0] != robot:
+                raise RemoteProtocolError(
+                    f"body robot {robot!r} differs from key robot {parsed[0]!r}"
+                )
+        except RemoteProtocolError as err:
+            self._reject(key, err)
+            return None
+        self.stats.received[expected] += 1
+        for listener in self._listeners:
+            listener(key, message)
+        return message
+
+    def _on_detections(self, key: str, payload: bytes) -> None:
+        message = self._decode(key, payload, "detections")
+        if isinstance(message, Detections):
+            self._agent(agent_core.DetectionsReceived(message, self.clock()))
+
+    def _on_pose(self, key: str, payload: bytes) -> None:
+        message = self._decode(key, payload, "pose")
+        if isinstance(message, Pose):
+            self._agent(agent_core.PoseReceived(message, self.clock()))
+
+    def _on_edges(self, key: str, payload: bytes) -> None:
+        message = self._decode(key, payload, "edges")
+        if isinstance(message, Edges):
+            self._coordinator(coord_core.EdgesReceived(message, self.clock()))
+
+    def _on_graph(self, key: str, payload: bytes) -> None:
+        message = self._decode(key, payload, "control_graph")
+        if isinstance(message, ControlGraphMessage):
+            now = self.clock()
+            self._coordinator(coord_core.ControlGraphSeen(message, now))
+            self._agent(agent_core.ControlGraphReceived(message, now))
+
+    def _on_robot_token(self, key: str, alive: bool) -> None:
+        robot = key.rsplit("/", 1)[-1]
+        (self._live_robots.add if alive else self._live_robots.discard)(robot)
+        self.log.info("[%s] robot %s %s", self.name, robot, "joined" if alive else "left")
+        live = frozenset(self._live_robots)
+        now = self.clock()
+        self._agent(agent_core.RobotsChanged(live, now))
+        self._coordinator(coord_core.RobotsChanged(live, now))
+
+    def _on_candidate_token(self, key: str, alive: bool) -> None:
+        candidate = key.rsplit("/", 1)[-1]
+        (self._live_candidates.add if alive else self._live_candidates.discard)(candidate)
+        live = frozenset(self._live_candidates)
+        self.log.info("[%s] coordinator candidates: %s", self.name, ", ".join(natural_sorted(live)))
+        now = self.clock()
+        self._agent(agent_core.CoordinatorsChanged(live, now))
+        self._coordinator(coord_core.CoordinatorsChanged(live, now))
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    async def start(self) -> None:
+        """Declare everything, learn the current graph, then start ticking."""
+        t, team = self.transport, self.team
+        self._handles.append(
+            t.watch_liveliness(f"{keys.PREFIX}/{team}/alive/robot/*", self._on_robot_token)
+        )
+        self._handles.append(
+            t.watch_liveliness(
+                f"{keys.PREFIX}/{team}/alive/coordinator/*", self._on_candidate_token
+            )
+        )
+        self._handles.append(t.subscribe(keys.control_graph_key(team), self._on_graph, lossy=False))
+        if self.agent is not None:
+            robot = self.agent.robot_id
+            self._handles.append(
+                t.subscribe(
+                    keys.robot_key(team, robot, "detections"), self._on_detections, lossy=True
+                )
+            )
+            self._handles.append(
+                t.subscribe(keys.robot_wildcard(team, "pose"), self._on_pose, lossy=True)
+            )
+        if self.coordinator is not None:
+            self._handles.append(
+                t.subscribe(keys.robot_wildcard(team, "edges"), self._on_edges, lossy=False)
+            )
+            coordinator = self.coordinator
+            self._handles.append(
+                t.declare_queryable(
+                    keys.control_graph_key(team),
+                    lambda: coordinator.snapshot if coordinator.elected else None,
+                )
+            )
+        # Late joiners get the current graph at once; candidates learn the epoch before claiming.
+        try:
+            replies = await t.get(keys.control_graph_key(team), timeout_s=STARTUP_QUERY_TIMEOUT_S)
+        except TimeoutError:
+            replies = []
+        for key, payload in replies:
+            self._on_graph(key, payload)
+        if self.agent is not None:
+            self._handles.append(t.declare_token(keys.alive_robot_key(team, self.agent.robot_id)))
+        if self.coordinator is not None:
+            self._handles.append(
+                t.declare_token(
+                    keys.alive_coordinator_key(team, self.coordinator.config.candidate_id)
+                )
+            )
+            self._coordinator(coord_core.StartupDone(self.clock()))
+        self.log.info("[%s] started", self.name)
+
+    async def run(self, stop: asyncio.Event | None = None) -> None:
+        """Start, then tick until ``stop`` is set (or :meth:`stop` is called); then close."""
+        await self.start()
+        stop = stop or self._stopped
+        try:
+            while not stop.is_set() and not self._stopped.is_set():
+                now = self.clock()
+                self._agent(agent_core.Tick(now))
+                self._coordinator(coord_core.Tick(now))
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), self.tick_s)
+        finally:
+            await self.close()
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return."""
+        self._stopped.set()
+
+    async def close(self) -> None:
+        """Undeclare everything (tokens first, so peers see us leave at once)."""
+        for handle in reversed(self._handles):
+            handle.close()
+        self._handles.clear()

@@ -1,0 +1,113 @@
+"""Kalman tracking of one neighbour's relative position (pure; filterpy underneath).
+
+An agent keeps one :class:`NeighbourTrack` per ``(target, config)`` it senses. Each detection is
+rotated from the robot's body frame into the compass-aligned frame (thesis section 4.1: all robots
+share north/east axes through their compass, so aligning frames is then a translation), and
+filtered with a constant-velocity model, so formations moving together keep a constant offset and
+overtaking robots a moving one. The filter's covariance -- not a constant -- is what the agent
+publishes, plus the rotation uncertainty of the compass.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from filterpy.kalman import KalmanFilter
+
+__all__ = ["DEFAULT_ACCEL_STD", "NeighbourTrack", "rotate_to_north"]
+
+FloatArray = npt.NDArray[np.float64]
+
+# Spectral density of the relative acceleration (m/s^2): how fast a neighbour may change course.
+DEFAULT_ACCEL_STD = 0.3
+_INITIAL_VELOCITY_VAR = 1.0
+
+
+def rotate_to_north(
+    body: FloatArray, covariance: FloatArray, yaw_rad: float, yaw_std_rad: float
+) -> tuple[FloatArray, FloatArray]:
+    """Rotate a body-frame offset and its covariance by the compass yaw (about +z).
+
+    The compass's own noise adds ``J sigma_yaw^2 J^T`` with ``J = dR/dyaw * body``. In 1D the
+    body axis is the line; a yaw near pi flips it.
+    """
+    dims = len(body)
+    if dims == 1:
+        sign = 1.0 if math.cos(yaw_rad) >= 0 else -1.0
+        return body * sign, covariance.copy()
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    rotation = np.eye(dims)
+    rotation[:2, :2] = [[c, -s], [s, c]]
+    offset = rotation @ body
+    rotated = rotation @ covariance @ rotation.T
+    if yaw_std_rad > 0:
+        jacobian = np.zeros(dims)
+        jacobian[:2] = [-offset[1], offset[0]]
+        rotated = rotated + np.outer(jacobian, jacobian) * yaw_std_rad**2
+    return offset, rotated
+
+
+class NeighbourTrack:
+    """Constant-velocity Kalman filter of ``neighbour - me`` in the compass frame."""
+
+    __slots__ = ("_accel_var", "_kf", "dims", "last_update", "updates")
+
+    def __init__(
+        self,
+        offset: FloatArray,
+        covariance: FloatArray,
+        stamp: float,
+        *,
+        accel_std: float = DEFAULT_ACCEL_STD,
+    ) -> None:
+        dims = len(offset)
+        self.dims = dims
+        kf = KalmanFilter(dim_x=2 * dims, dim_z=dims)
+        kf.x = np.concatenate([offset, np.zeros(dims)]).reshape(-1, 1)
+        kf.P = np.zeros((2 * dims, 2 * dims))
+        kf.P[:dims, :dims] = covariance
+        kf.P[dims:, dims:] = np.eye(dims) * _INITIAL_VELOCITY_VAR
+        kf.H = np.hstack([np.eye(dims), np.zeros((dims, dims))])
+        self._kf = kf
+        self._accel_var = accel_std**2
+        self.last_update = stamp
+        self.updates = 1
+
+    def _predict_to(self, stamp: float) -> None:
+        dt = max(0.0, stamp - self.last_update)
+        if dt == 0.0:
+            return
+        d = self.dims
+        eye = np.eye(d)
+        self._kf.F = np.block([[eye, dt * eye], [np.zeros((d, d)), eye]])
+        q = self._accel_var
+        self._kf.Q = np.block(
+            [[eye * q * dt**3 / 3, eye * q * dt**2 / 2], [eye * q * dt**2 / 2, eye * q * dt]]
+        )
+        self._kf.predict()
+        self.last_update = stamp
+
+    def update(self, offset: FloatArray, covariance: FloatArray, stamp: float) -> None:
+        """Fuse one measurement (already in the compass frame)."""
+        if stamp < self.last_update:
+            return  # out of order: older than what we already have
+        self._predict_to(stamp)
+        self._kf.update(offset.reshape(-1, 1), R=covariance)
+        self.updates += 1
+
+    @property
+    def offset(self) -> FloatArray:
+        """Filtered ``neighbour - me`` (metres)."""
+        return np.asarray(self._kf.x[: self.dims, 0], dtype=np.float64)
+
+    @property
+    def covariance(self) -> FloatArray:
+        """Covariance of :attr:`offset` (m^2)."""
+        block = np.asarray(self._kf.P[: self.dims, : self.dims], dtype=np.float64)
+        return 0.5 * (block + block.T)
+
+    def distance_m(self) -> float:
+        """Filtered distance to the neighbour."""
+        return float(np.linalg.norm(self.offset))
