@@ -236,13 +236,17 @@ class Node:
         stop = stop or self._stopped
         try:
             while not stop.is_set() and not self._stopped.is_set():
-                now = self.clock()
-                self._agent(agent_core.Tick(now))
-                self._coordinator(coord_core.Tick(now))
+                self.tick()
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(stop.wait(), self.tick_s)
         finally:
             await self.close()
+
+    def tick(self) -> None:
+        """Let time pass for both cores (``run`` calls this every ``tick_s``)."""
+        now = self.clock()
+        self._agent(agent_core.Tick(now))
+        self._coordinator(coord_core.Tick(now))
 
     def stop(self) -> None:
         """Ask :meth:`run` to return."""

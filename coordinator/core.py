@@ -145,6 +145,7 @@ class CoordinatorCore:
         self._structure: _Structure | None = None
         self._weights: dict[tuple[str, str, str], float] = {}
         self._dirty_since: float | None = None
+        self._first_dirty = 0.0
         self._last_announce = -math.inf
         self.recomputations = 0
         self._force_epoch = False
@@ -178,7 +179,7 @@ class CoordinatorCore:
             ):
                 # Someone else announced at least our epoch (a split healed): outbid it.
                 self._force_epoch = True
-                self._dirty_since = event.now
+                self._mark(event.now)
         elif isinstance(event, StartupDone):
             self.ready = True
             self._elect(event.now, out)
@@ -197,7 +198,7 @@ class CoordinatorCore:
             self.current = None
             self.snapshot = None
             self._structure = None
-            self._dirty_since = now
+            self._mark(now)
         elif not elected and self.elected:
             out.append(LogLine("info", f"stepping down for {elected_coordinator(live)}"))
             self.elected = False
@@ -221,8 +222,7 @@ class CoordinatorCore:
             frozenset((r, t, c) for r, t, c, _, _ in self._valid_edges()),
         )
         if structure != self._structure:
-            if self._dirty_since is None:
-                self._dirty_since = now
+            self._mark(now)
             return
         weights = self._current_weights()
         for key, weight in weights.items():
@@ -233,6 +233,12 @@ class CoordinatorCore:
                 if self._dirty_since is None:
                     self._dirty_since = now
                 return
+
+    def _mark(self, now: float) -> None:
+        """Trailing debounce: recompute once changes stop for ``debounce_s`` (at most 4x later)."""
+        if self._dirty_since is None:
+            self._first_dirty = now
+        self._dirty_since = now
 
     def _current_weights(self) -> dict[tuple[str, str, str], float]:
         weights: dict[tuple[str, str, str], float] = {}
@@ -246,7 +252,10 @@ class CoordinatorCore:
     def _step(self, now: float, out: list[Publish | LogLine]) -> None:
         if not self.elected:
             return
-        if self._dirty_since is not None and now - self._dirty_since >= self.config.debounce_s:
+        debounce = self.config.debounce_s
+        if self._dirty_since is not None and (
+            now - self._dirty_since >= debounce or now - self._first_dirty >= 4 * debounce
+        ):
             self._dirty_since = None
             self._recompute(now, out)
         if self.current is not None and now - self._last_announce >= self.config.reannounce_s:
