@@ -198,11 +198,13 @@ class CoordinatorCore:
             self.current = None
             self.snapshot = None
             self._structure = None
+            self._dirty_since = None  # a mark left from an earlier term must not cut the debounce
             self._mark(now)
         elif not elected and self.elected:
             out.append(LogLine("info", f"stepping down for {elected_coordinator(live)}"))
             self.elected = False
             self.snapshot = None
+            self._dirty_since = None
 
     # -- change detection -------------------------------------------------------------------
     def _valid_edges(self) -> Iterable[tuple[str, str, str, str, Edges]]:
