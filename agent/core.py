@@ -291,33 +291,37 @@ class AgentCore:
     def _maybe_publish_edges(
         self, now: float, out: list[Command], *, force_check: bool = False
     ) -> None:
+        """Publish edges on a connectivity change, a drift, or the heartbeat (cheap otherwise)."""
+        previous = self._edges_published
+        changed = previous is None or set(self._observed) != set(previous)
+        heartbeat = now - self._edges_last_time >= self.config.edges_heartbeat_s
+        drift_due = now - self._edges_last_drift >= self.config.drift_min_interval_s
+        if not (changed or heartbeat or drift_due):
+            return
         reports = self.current_edges(out)
         weights = {(e.target, e.config): sum(d.mean() for d in e.error.values()) for e in reports}
-        previous = self._edges_published
-        changed = previous is None or set(weights) != set(previous)
         drifted = False
-        if not changed and previous is not None:
-            for key, weight in weights.items():
-                old = previous[key]
-                if abs(weight - old) > self.config.drift_threshold * max(abs(old), 1e-9):
-                    drifted = True
-                    break
-            if drifted and now - self._edges_last_drift < self.config.drift_min_interval_s:
-                drifted = False
-        heartbeat = now - self._edges_last_time >= self.config.edges_heartbeat_s
+        if not changed and previous is not None and drift_due:
+            self._edges_last_drift = now
+            threshold = self.config.drift_threshold
+            drifted = any(
+                abs(weight - previous.get(key, weight))
+                > threshold * max(abs(previous.get(key, weight)), 1e-9)
+                for key, weight in weights.items()
+            )
         if not (changed or drifted or heartbeat):
             return
         if changed or drifted:
             self._edges_seq += 1
-            if drifted:
-                self._edges_last_drift = now
             if changed and previous is not None:
                 out.append(
                     LogLine(
                         "info", f"connectivity changed: now senses {sorted(t for t, _ in weights)}"
                     )
                 )
-        self._edges_published = weights
+        # Keys of observations we cannot report (no error model) count as published, so that
+        # they do not look like a change at every detection.
+        self._edges_published = {key: weights.get(key, 0.0) for key in self._observed}
         self._edges_last_time = now
         message = Edges(robot=self.robot_id, stamp=now, seq=self._edges_seq, edges=tuple(reports))
         out.append(Publish(self._edges_key, encode(message)))
@@ -361,7 +365,8 @@ class AgentCore:
             return
         self.poses[message.robot] = (message, now)
         if message.robot == self.parent_in_graph():
-            self._update_pose(now, out)
+            # Our position follows at our next detection; publish now only if our state changes.
+            self._update_pose(now, out, quiet=True)
 
     def parent_in_graph(self) -> str | None:
         """Our local anchor in the accepted control graph."""
@@ -380,7 +385,13 @@ class AgentCore:
         self._stale_since = None
 
     def _update_pose(
-        self, now: float, out: list[Command], *, force: bool = False, heartbeat: bool = False
+        self,
+        now: float,
+        out: list[Command],
+        *,
+        force: bool = False,
+        heartbeat: bool = False,
+        quiet: bool = False,
     ) -> None:
         before = (self.state, self.frame, self.epoch, self.parent)
         computed = self._compute(now)
@@ -409,7 +420,9 @@ class AgentCore:
                 )
             )
         since = now - self._last_pose_time
-        updated = isinstance(computed, tuple) and since >= self.config.min_pose_interval_s
+        updated = (
+            not quiet and isinstance(computed, tuple) and since >= self.config.min_pose_interval_s
+        )
         due = heartbeat and since >= self.config.pose_heartbeat_s
         if force or after != before or updated or due:
             out.append(Publish(self._pose_key, encode(self.pose_message(now))))

@@ -39,7 +39,7 @@ from protocol.transport import Closeable, Transport
 
 __all__ = ["DEFAULT_TICK_S", "Node", "NodeStats"]
 
-DEFAULT_TICK_S = 0.05
+DEFAULT_TICK_S = 0.1
 STARTUP_QUERY_TIMEOUT_S = 0.5
 
 
@@ -83,6 +83,10 @@ class Node:
         self._live_candidates: set[str] = set()
         self._stopped = asyncio.Event()
         self._listeners: list[Callable[[str, Message], None]] = []
+        self._parent_subscription: tuple[str, Closeable] | None = None
+        self._own_pose: bytes | None = None  # served to a new child's query
+        self._tasks: set[asyncio.Task[None]] = set()
+        self._wakeup: asyncio.TimerHandle | None = None
 
     # -- observers (tests, the up/watch commands) -------------------------------------------
     def add_listener(self, listener: Callable[[str, Message], None]) -> None:
@@ -94,7 +98,9 @@ class Node:
         for command in commands:
             if isinstance(command, Publish):
                 self.transport.publish(command.key, command.payload)
-                self.stats.published[command.key.rsplit("/", 1)[-1]] += 1
+                if command.kind == "pose":
+                    self._own_pose = command.payload
+                self.stats.published[command.kind] += 1
             else:
                 level = getattr(logging, command.level.upper(), logging.INFO)
                 self.log.log(level, "[%s] %s", self.name, command.text)
@@ -102,10 +108,29 @@ class Node:
     def _agent(self, event: agent_core.Event) -> None:
         if self.agent is not None:
             self._carry_out(list(self.agent.handle(event)))
+            self._follow_parent()
 
     def _coordinator(self, event: coord_core.CoordinatorEvent) -> None:
         if self.coordinator is not None:
             self._carry_out(list(self.coordinator.handle(event)))
+            self._schedule_wakeup()
+
+    def _schedule_wakeup(self) -> None:
+        """Wake the coordinator exactly when its debounce ends, not at the next tick."""
+        assert self.coordinator is not None
+        due = self.coordinator.wakeup_at()
+        if due is None or (self._wakeup is not None and not self._wakeup.cancelled()):
+            return
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            return
+        delay = max(0.0, due - self.clock())
+        self._wakeup = loop.call_later(delay, self._wake)
+
+    def _wake(self) -> None:
+        self._wakeup = None
+        self._coordinator(coord_core.Tick(self.clock()))
 
     # -- inbound ------------------------------------------------------------------------------
     def _reject(self, key: str, error: Exception) -> None:
@@ -147,6 +172,42 @@ class Node:
         message = self._decode(key, payload, "pose")
         if isinstance(message, Pose):
             self._agent(agent_core.PoseReceived(message, self.clock()))
+
+    def _follow_parent(self) -> None:
+        """Subscribe to our local anchor's pose only, and ask it for its latest one at once.
+
+        An agent needs one other robot's pose, so it does not take the whole team's pose stream;
+        each agent answers queries for its own latest pose, so a new child need not wait for the
+        parent's next publication.
+        """
+        if self.agent is None:
+            return
+        parent = self.agent.parent_in_graph()
+        current = self._parent_subscription[0] if self._parent_subscription else None
+        if parent == current:
+            return
+        if self._parent_subscription is not None:
+            self._parent_subscription[1].close()
+            self._parent_subscription = None
+        if parent is None:
+            return
+        key = keys.robot_key(self.team, parent, "pose")
+        self._parent_subscription = (
+            parent,
+            self.transport.subscribe(key, self._on_pose, lossy=True),
+        )
+        task = asyncio.get_running_loop().create_task(self._fetch_pose(key))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _fetch_pose(self, key: str) -> None:
+        try:
+            replies = await self.transport.get(key, timeout_s=STARTUP_QUERY_TIMEOUT_S)
+        except (TimeoutError, asyncio.CancelledError):
+            return
+        for reply_key, payload in replies:
+            if reply_key == key:
+                self._on_pose(reply_key, payload)
 
     def _on_edges(self, key: str, payload: bytes) -> None:
         message = self._decode(key, payload, "edges")
@@ -198,9 +259,8 @@ class Node:
                     keys.robot_key(team, robot, "detections"), self._on_detections, lossy=True
                 )
             )
-            self._handles.append(
-                t.subscribe(keys.robot_wildcard(team, "pose"), self._on_pose, lossy=True)
-            )
+            own_pose = keys.robot_key(team, robot, "pose")
+            self._handles.append(t.declare_queryable(own_pose, lambda: self._own_pose))
         if self.coordinator is not None:
             self._handles.append(
                 t.subscribe(keys.robot_wildcard(team, "edges"), self._on_edges, lossy=False)
@@ -254,6 +314,14 @@ class Node:
 
     async def close(self) -> None:
         """Undeclare everything (tokens first, so peers see us leave at once)."""
+        if self._wakeup is not None:
+            self._wakeup.cancel()
+            self._wakeup = None
+        for task in list(self._tasks):
+            task.cancel()
+        if self._parent_subscription is not None:
+            self._parent_subscription[1].close()
+            self._parent_subscription = None
         for handle in reversed(self._handles):
             handle.close()
         self._handles.clear()

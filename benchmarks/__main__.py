@@ -5,7 +5,11 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = {"anchor": "benchmarks.anchor", "select_process": "benchmarks.select_process"}
+BENCHMARKS = {
+    "anchor": "benchmarks.anchor",
+    "runtime": "benchmarks.runtime",
+    "select_process": "benchmarks.select_process",
+}
 
 
 def main(argv: list[str]) -> int:

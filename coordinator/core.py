@@ -68,7 +68,7 @@ class CoordinatorConfig:
     criterion: Criterion = "mean"
     policy: RiskPolicy = field(default_factory=RiskPolicy)
     strategy: AnchorStrategy = "optimal"
-    debounce_s: float = 0.03
+    debounce_s: float = 0.015
     hysteresis: float = 0.10
     drift_threshold: float = 0.20
     reannounce_s: float = 1.0
@@ -185,6 +185,13 @@ class CoordinatorCore:
             self._elect(event.now, out)
         self._step(event.now, out)
         return out
+
+    def wakeup_at(self) -> float | None:
+        """When a pending recomputation is due (the runtime wakes us then), if any."""
+        if not self.elected or self._dirty_since is None:
+            return None
+        debounce = self.config.debounce_s
+        return min(self._dirty_since + debounce, self._first_dirty + 4 * debounce)
 
     # -- election ---------------------------------------------------------------------------
     def _elect(self, now: float, out: list[Publish | LogLine]) -> None:

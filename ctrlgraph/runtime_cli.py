@@ -34,7 +34,7 @@ def _coordinator_flags(parser: argparse.ArgumentParser) -> None:
         default=0.10,
         help="keep the anchor unless beaten by this (0.10)",
     )
-    group.add_argument("--debounce-ms", type=float, default=30.0)
+    group.add_argument("--debounce-ms", type=float, default=15.0)
     group.add_argument(
         "--drift-threshold", type=float, default=0.20, help="relative weight drift that recomputes"
     )

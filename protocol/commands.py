@@ -16,6 +16,11 @@ class Publish:
     key: str
     payload: bytes
 
+    @property
+    def kind(self) -> str:
+        """The last chunk of the key (``pose``, ``edges``, ``control_graph`` ...)."""
+        return self.key.rsplit("/", 1)[-1]
+
 
 @dataclass(frozen=True)
 class LogLine:
