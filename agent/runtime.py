@@ -83,6 +83,7 @@ class Node:
         self._live_candidates: set[str] = set()
         self._stopped = asyncio.Event()
         self._listeners: list[Callable[[str, Message], None]] = []
+        self._publish_hooks: list[Callable[[str, bytes], None]] = []
         self._parent_subscription: tuple[str, Closeable] | None = None
         self._own_pose: bytes | None = None  # served to a new child's query
         self._tasks: set[asyncio.Task[None]] = set()
@@ -93,6 +94,10 @@ class Node:
         """Call ``listener(key, message)`` for every valid message this node receives."""
         self._listeners.append(listener)
 
+    def add_publish_hook(self, hook: Callable[[str, bytes], None]) -> None:
+        """Call ``hook(key, payload)`` for everything this node publishes."""
+        self._publish_hooks.append(hook)
+
     # -- commands -----------------------------------------------------------------------------
     def _carry_out(self, commands: list[Publish | LogLine]) -> None:
         for command in commands:
@@ -100,6 +105,8 @@ class Node:
                 self.transport.publish(command.key, command.payload)
                 if command.kind == "pose":
                     self._own_pose = command.payload
+                for hook in self._publish_hooks:
+                    hook(command.key, command.payload)
                 self.stats.published[command.kind] += 1
             else:
                 level = getattr(logging, command.level.upper(), logging.INFO)

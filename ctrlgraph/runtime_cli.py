@@ -108,10 +108,39 @@ def _agent(args: argparse.Namespace) -> int:
     async def main() -> None:
         transport = await open_transport(options_from_args(args))
         node = Node(transport, team=args.team, agent=agent, coordinator=coordinator)
+        if args.rerun is not None:
+            _record_node(node, args.rerun, f"{args.team}-{args.id}")
         await _serve(node)
 
     asyncio.run(main())
     return 0
+
+
+def _record_node(node: Any, target: str, recording_id: str) -> None:
+    """Log what an agent publishes and the graphs it accepts (``--rerun``)."""
+    from ctrlgraph.viz import TeamRecorder, open_recording
+    from protocol.messages import RemoteProtocolError, decode
+
+    recorder = TeamRecorder(open_recording(target, recording_id=recording_id))
+
+    def published(key: str, payload: bytes) -> None:
+        with contextlib.suppress(RemoteProtocolError):
+            recorder.on_message(key, decode(payload))
+
+    node.add_publish_hook(published)
+    node.add_listener(lambda key, message: recorder.on_message(key, message))
+
+
+def _rerun_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--rerun",
+        nargs="?",
+        const="spawn",
+        default=None,
+        metavar="TARGET",
+        help="log to Rerun: spawn a viewer (default), 'connect' to the local one, a "
+        "rerun+http:// URL, or a FILE.rrd to save",
+    )
 
 
 def _coordinator(args: argparse.Namespace) -> int:
@@ -257,8 +286,22 @@ def _watch(args: argparse.Namespace) -> int:
         from protocol.zenoh_transport import open_transport, options_from_args
 
         transport = await open_transport(options_from_args(args))
+        recorder = None
+        if args.rerun is not None:
+            from ctrlgraph.viz import TeamRecorder, open_recording
+
+            recorder = TeamRecorder(open_recording(args.rerun, recording_id=f"{args.team}-watch"))
+
+        def changed(text: str) -> None:
+            print(text, flush=True)
+            if recorder is not None:
+                recorder.event(time.time(), text)
+
         observer = TeamObserver(
-            transport, args.team, on_change=lambda text: print(text, flush=True)
+            transport,
+            args.team,
+            on_change=changed,
+            on_message=recorder.on_message if recorder is not None else None,
         )
         observer.start()
         await observer.fetch_current()
@@ -278,6 +321,9 @@ def _watch(args: argparse.Namespace) -> int:
         finally:
             observer.close()
             await transport.close()
+            if recorder is not None:
+                recorder.rec.flush()
+                recorder.rec.disconnect()
         return 0
 
     return asyncio.run(main())
@@ -294,6 +340,7 @@ def add_runtime_commands(commands: Any) -> dict[str, Any]:
     agent.add_argument("--dims", type=int, choices=(1, 2, 3), default=2)
     agent.add_argument("--no-coordinator", action="store_true", help="never act as coordinator")
     agent.add_argument("--log-level", default="info")
+    _rerun_flag(agent)
     _coordinator_flags(agent)
     zenoh_flags(agent)
 
@@ -323,5 +370,6 @@ def add_runtime_commands(commands: Any) -> dict[str, Any]:
     watch.add_argument("--duration", type=float, default=None)
     watch.add_argument("--quiet", action="store_true", help="only print changes")
     watch.add_argument("--log-level", default="warning")
+    _rerun_flag(watch)
     zenoh_flags(watch)
     return {"agent": _agent, "coordinator": _coordinator, "up": _up, "watch": _watch}

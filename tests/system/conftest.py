@@ -53,6 +53,7 @@ class UpRun:
     observer: TeamObserver
     transport: ZenohTransport
     log_path: Path
+    transport_endpoint: str
 
     @property
     def view(self):
@@ -116,7 +117,7 @@ async def up(tmp_path: Path) -> AsyncIterator:
                 stderr=subprocess.STDOUT,
                 start_new_session=True,  # its own process group, as a shell job would have
             )
-        run = UpRun(team, process, observer, transport, log_path)
+        run = UpRun(team, process, observer, transport, log_path, endpoint)
         runs.append(run)
         return run
 
