@@ -154,3 +154,39 @@ async def test_a_stock_zenoh_client_reads_the_control_graph_without_project_code
         stop.set()
         await world_task
     assert keys.control_graph_key(team.name) == f"ctrlgraph/{team.name}/control_graph"
+
+
+async def test_clients_behind_a_router_reach_each_other(endpoint) -> None:
+    """The multi-hop setup of docs/operations.md: a Python router, agents in client mode."""
+    from protocol.zenoh_transport import ZenohOptions, open_transport
+
+    router = await open_transport(
+        ZenohOptions(mode="router", listen=(endpoint,), multicast_scouting=False)
+    )
+    a = await open_transport(
+        ZenohOptions(mode="client", connect=(endpoint,), multicast_scouting=False)
+    )
+    b = await open_transport(
+        ZenohOptions(mode="client", connect=(endpoint,), multicast_scouting=False)
+    )
+    try:
+        got: list[bytes] = []
+        alive: list[bool] = []
+        a.subscribe("t/pose", lambda k, p: got.append(p), lossy=True)
+        a.watch_liveliness("t/alive/*", lambda k, up: alive.append(up))
+        token = b.declare_token("t/alive/b")
+        await wait_for(lambda: alive == [True])
+
+        async def keep_publishing() -> None:
+            while True:
+                b.publish("t/pose", b"routed")
+                await asyncio.sleep(0.02)
+
+        task = asyncio.create_task(keep_publishing())
+        await wait_for(lambda: b"routed" in got)
+        task.cancel()
+        token.close()
+        await wait_for(lambda: alive == [True, False])
+    finally:
+        for transport in (b, a, router):
+            await transport.close()

@@ -25,13 +25,34 @@ async def test_watch_records_graph_estimates_metrics_and_events(up, example, tmp
     out = tmp_path / "watch.rrd"
     result = await asyncio.to_thread(
         subprocess.run,
-        [sys.executable, "-m", "ctrlgraph", "watch", "--team", run.team, "--connect", endpoint,
-         "--duration", "3", "--quiet", "--rerun", str(out)],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "ctrlgraph",
+            "watch",
+            "--team",
+            run.team,
+            "--connect",
+            endpoint,
+            "--duration",
+            "3",
+            "--quiet",
+            "--rerun",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert result.returncode == 0, result.stderr
     assert "epoch" in result.stdout  # the change log printed while recording
     paths = entity_paths(out)
-    for expected in ("/team/control_graph", "/team/monitoring", "/events",
-                     "/world/estimate/1", "/world/estimate/2/covariance", "/metrics/3/sigma_m"):
+    for expected in (
+        "/team/control_graph",
+        "/team/monitoring",
+        "/events",
+        "/world/estimate/1",
+        "/world/estimate/2/covariance",
+        "/metrics/3/sigma_m",
+    ):
         assert expected in paths, sorted(paths)
