@@ -110,6 +110,14 @@ async def test_killed_agent_and_killed_coordinator_are_replaced_in_time(up, exam
     assert "1" not in run.view.graph.members
     # Robot 2, aligned through robot 3 before, keeps a valid chain; robot 1 is gone.
     await run.wait(lambda v: all_aligned(v, 4), 10.0, "the four survivors aligned")
+    # A hung agent (SIGSTOP: sockets stay open) is noticed after the lease it announced (1 s).
+    hung = agent_pid(run.team, "5")
+    os.kill(hung, signal.SIGSTOP)
+    try:
+        took = await run.wait(lambda v: "5" not in v.graph.members, 5.0, "robot 5 dropped")
+        assert 0.5 < took < 1.0 + 1.0
+    finally:
+        os.kill(hung, signal.SIGCONT)
 
 
 async def test_malformed_traffic_does_not_disturb_the_team(up, example) -> None:

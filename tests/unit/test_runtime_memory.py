@@ -208,3 +208,33 @@ async def test_one_and_three_dimensional_teams_align(dims: int) -> None:
     assert set(err) == {"1", "2", "3"}, {r: n.agent.state for r, n in team.nodes.items()}
     assert max(err.values()) < 0.15
     assert all(len(team.nodes[r].agent.position) == dims for r in err)
+
+
+async def test_standalone_coordinator_with_the_lowest_id_runs_the_team(example) -> None:
+    from agent.runtime import Node
+    from coordinator.core import CoordinatorConfig
+    from protocol.transport import MemoryTransport
+
+    team = MemoryTeam(example.team("center4"))
+    laptop = Node(
+        MemoryTransport(team.network),
+        team=team.name,
+        coordinator=CoordinatorConfig(team=team.name, candidate_id="0"),
+        clock=team.clock,
+    )
+    await laptop.start()
+    team.nodes["0"] = laptop
+    await team.start()
+    await team.run(2.0)
+    graph = team.graph_of("3")
+    assert graph.coordinator == "0" and graph.anchor == "2"
+    assert laptop.agent is None and laptop.coordinator.elected
+
+
+async def test_min_id_strategy_anchors_the_lowest_id(example) -> None:
+    team = MemoryTeam(example.team("zigzag6"), coordinator_options={"strategy": "min-id"})
+    await team.start()
+    await team.run(2.0)
+    graph = team.graph_of("6")
+    assert graph.anchor == "1" and graph.strategy == "min-id"
+    assert team.nodes["6"].agent.hops == 5
