@@ -180,6 +180,7 @@ class AgentCore:
         self._last_pose_time = -math.inf
         self.yaw_rad = 0.0
         self.yaw_std_rad = 0.0
+        self._perception_stamp: float | None = None
 
     # -- entry point ------------------------------------------------------------------------
     def handle(self, event: Event) -> list[Command]:
@@ -209,6 +210,7 @@ class AgentCore:
     # -- perception -------------------------------------------------------------------------
     def _on_detections(self, message: Detections, now: float, out: list[Command]) -> None:
         self.yaw_rad, self.yaw_std_rad = message.yaw_rad, message.yaw_std_rad
+        self._perception_stamp = message.stamp
         dims = self.config.dims
         for detection in message.detections:
             if len(detection.position) != dims:
@@ -447,7 +449,9 @@ class AgentCore:
             covariance=covariance,
             hops=self.hops,
             state=self.state if position is not None else "waiting",
-            stamp=now,
+            # The estimate's time is our perception's (the measurement clock; simulated time in
+            # the simulator), so a consumer can compare it with ground truth or other sensors.
+            stamp=self._perception_stamp if self._perception_stamp is not None else now,
         )
 
     def _compute(self, now: float) -> _Estimate | str | None:

@@ -38,6 +38,7 @@ __all__ = [
     "RobotType",
     "SensorModel",
     "derive_edges",
+    "occluded",
 ]
 
 _HALF_NORMAL_MEAN = math.sqrt(2.0 / math.pi)  # E|N(0, 1)|
@@ -65,6 +66,18 @@ class SensorModel:
     # piecewise: (near_error_m, knee_m, far_fraction_or_m, far_is_fraction)
     params: tuple[float, ...]
     vertical_fov_rad: float = math.pi
+    # Marker pose estimation is better seen head-on than obliquely (thesis 5.5, Figure 13):
+    # errors scale by 1 + view_angle_gain * |sin(2 phi)|, phi = the observer's azimuth around
+    # the target relative to the target's heading. Only the simulator's perception knows phi, so
+    # it reports such errors in its detections.
+    view_angle_gain: float = 0.0
+
+    def view_angle_factor(self, observer: Pose, target: Pose) -> float:
+        """Error multiplier for this viewing direction (1 when the model has no gain)."""
+        if self.view_angle_gain == 0.0:
+            return 1.0
+        azimuth = math.atan2(observer.y_m - target.y_m, observer.x_m - target.x_m) - target.yaw_rad
+        return 1.0 + self.view_angle_gain * abs(math.sin(2.0 * azimuth))
 
     # -- the error model -----------------------------------------------------------------
     def range_error_mean_m(self, distance_m: float) -> float:
@@ -96,12 +109,18 @@ class SensorModel:
             return self.range_error_std_m(distance_m)
         return self.range_error_mean_m(distance_m) / _HALF_NORMAL_MEAN
 
-    def error_distributions(self, distance_m: float) -> dict[str, Distribution]:
-        """The edge's error components at this distance (``range`` and ``bearing``)."""
-        lateral = distance_m * self.bearing_std_rad
+    def error_distributions(
+        self, distance_m: float, factor: float = 1.0
+    ) -> dict[str, Distribution]:
+        """The edge's error components at this distance (``range`` and ``bearing``).
+
+        ``factor`` scales both (see :meth:`view_angle_factor`).
+        """
+        lateral = distance_m * self.bearing_std_rad * factor
         return {
             "range": Normal(
-                self.range_error_mean_m(distance_m), self.range_error_std_m(distance_m)
+                self.range_error_mean_m(distance_m) * factor,
+                self.range_error_std_m(distance_m) * factor,
             ),
             "bearing": Normal(lateral * _HALF_NORMAL_MEAN, lateral * _HALF_NORMAL_STD),
         }
@@ -219,10 +238,13 @@ DEFAULT_ROBOT_TYPES: Mapping[str, RobotType] = {
     "type2": RobotType("type2", ("hokuyo_urg04lx", "hokuyo_utm30lx")),
     "type3": RobotType("type3", ("kinect_rgbd", "usb_camera", "hokuyo_utm30lx")),
     "kinect": RobotType("kinect", ("kinect_rgbd",)),  # the Lizi robots of section 5
+    "uav": RobotType("uav", ("uav_camera",)),  # the hector quadrotor of section 5.5
+    "ugv": RobotType("ugv", ()),  # a marker-carrying ground robot that senses nobody
 }
 
 
-def _occluded(a: Pose, b: Pose, others: Sequence[Pose], radius_m: float) -> bool:
+def occluded(a: Pose, b: Pose, others: Sequence[Pose], radius_m: float) -> bool:
+    """Whether the segment ``a``-``b`` passes within ``radius_m`` of one of ``others`` (2D)."""
     ax, ay, bx, by = a.x_m, a.y_m, b.x_m, b.y_m
     vx, vy = bx - ax, by - ay
     length2 = vx * vx + vy * vy
@@ -261,7 +283,8 @@ def derive_edges(
             kind = robot_types.get(observer.robot_type)
             if kind is None:
                 raise KeyError(f"robot {observer.id}: unknown robot type {observer.robot_type!r}")
-            models_of[observer.id] = [sensors[name] for name in kind.sensors]
+            if kind.sensors:
+                models_of[observer.id] = [sensors[name] for name in kind.sensors]
     if not models_of:
         return edges
     # A uniform grid of cells as wide as the longest sensor range: only the 3 x 3 block of cells
@@ -296,7 +319,7 @@ def derive_edges(
                 blockers = [
                     p for p in robot_poses if p is not observer.pose and p is not target.pose
                 ]
-                if _occluded(observer.pose, target.pose, blockers, occlusion_radius_m):
+                if occluded(observer.pose, target.pose, blockers, occlusion_radius_m):
                     continue
             for model in visible:
                 edges.append(
@@ -304,7 +327,9 @@ def derive_edges(
                         observer.id,
                         target.id,
                         model.name,
-                        error=model.error_distributions(distance),
+                        error=model.error_distributions(
+                            distance, model.view_angle_factor(observer.pose, target.pose)
+                        ),
                         cost=model.cost_distributions(),
                     )
                 )

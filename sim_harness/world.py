@@ -1,13 +1,17 @@
 """A simulated world with ground truth that produces each robot's perception (pure, no I/O).
 
-Given a team (poses, types, optional explicit edges) the world says, for every robot, what its
-perception stack would report: its compass heading (with compass noise) and one detection per
-target and sensor configuration it can use, in its body frame, with the noise of that sensor
-model (:class:`coordinator.sensors.SensorModel`, including the Kinect's bias) and the covariance
-a perception stack would attach. Where the team lists explicit edges, the detections carry
-exactly those edges and their error and cost distributions, so the distributed team optimises
-over the same multigraph that ``ctrlgraph select`` sees offline. Robots of such a team without
-poses are laid out on a circle, 1 m apart.
+Given a team (poses, types, optional explicit edges) and its motion, the world says, for every
+robot at simulated time ``t``, what its perception stack would report: its compass heading (with
+compass noise) and one detection per target and sensor configuration it can use *now* -- in
+range, in its field of view and, with the team's ``occlusion_radius_m``, in line of sight -- in
+its body frame, with the noise of that sensor model (:class:`coordinator.sensors.SensorModel`,
+the Kinect's bias included) and the covariance a perception stack would attach. Where the
+sensor's error depends on the viewing angle (the UAV camera of section 5.5), the detection
+carries that error distribution, as a perception stack that knows its error model would.
+
+Where the team lists explicit edges, the detections carry exactly those edges and their error
+and cost distributions, so the distributed team optimises over the same multigraph that
+``ctrlgraph select`` sees offline. Robots of such a team without poses are laid out on a circle.
 
 Randomness is injected: one ``numpy.random.Generator`` per robot, spawned from a master seed.
 """
@@ -22,9 +26,10 @@ import numpy as np
 import numpy.typing as npt
 
 from coordinator.graph import MonitoringEdge, Pose
-from coordinator.sensors import SENSORS, SensorModel
+from coordinator.sensors import SENSORS, SensorModel, occluded
 from coordinator.teamfile import Team
 from protocol.messages import Detection, Detections
+from sim_harness.motion import ScenarioMotion
 
 __all__ = ["DEFAULT_COMPASS_STD_RAD", "World", "body_offset"]
 
@@ -62,12 +67,12 @@ def _noisy(
 
 
 @dataclass(frozen=True)
-class _Link:
+class _Explicit:
     target: str
     target_kind: str
     config: str
     model: SensorModel | None
-    explicit: MonitoringEdge | None
+    edge: MonitoringEdge
 
 
 class World:
@@ -79,86 +84,163 @@ class World:
         *,
         seed: int = 0,
         dims: int | None = None,
+        motion: ScenarioMotion | None = None,
         compass_std_rad: float = DEFAULT_COMPASS_STD_RAD,
         sensors: Mapping[str, SensorModel] = SENSORS,
+        occlusion_radius_m: float | None = None,
     ) -> None:
         self.team = team
         graph = team.graph
         self.robots = [v.id for v in graph.robots]
-        self.poses: dict[str, Pose] = {}
+        self.kinds = {v.id: v.kind for v in graph.vertices}
+        self.initial: dict[str, Pose] = {}
         missing = [v for v in graph.vertices if v.pose is None]
         radius = max(1.0, len(missing) / (2 * math.pi))
         for vertex in graph.vertices:
             if vertex.pose is not None:
-                self.poses[vertex.id] = vertex.pose
+                self.initial[vertex.id] = vertex.pose
         for k, vertex in enumerate(missing):
             angle = 2 * math.pi * k / max(1, len(missing))
-            self.poses[vertex.id] = Pose(
+            self.initial[vertex.id] = Pose(
                 radius * math.cos(angle), radius * math.sin(angle), 0.0, 0.0
             )
         if dims is None:
-            dims = 3 if any(p.z_m != 0.0 for p in self.poses.values()) else 2
+            dims = 3 if any(p.z_m != 0.0 for p in self.initial.values()) else 2
         self.dims = dims
+        self.motion = motion or ScenarioMotion()
         self.compass_std_rad = compass_std_rad
         self.sensors = sensors
-        kinds = {v.id: v.kind for v in graph.vertices}
-        self.links: dict[str, list[_Link]] = {robot: [] for robot in self.robots}
-        for edge in graph.edges:
-            self.links[edge.source].append(
-                _Link(
-                    edge.target,
-                    kinds[edge.target],
-                    edge.config,
-                    sensors.get(edge.config),
-                    edge if team.explicit_edges else None,
+        self.occlusion_radius_m = occlusion_radius_m
+        raw = team.raw or {}
+        if occlusion_radius_m is None and raw.get("occlusion_radius_m") is not None:
+            self.occlusion_radius_m = float(raw["occlusion_radius_m"])
+        self.explicit: dict[str, list[_Explicit]] | None = None
+        if team.explicit_edges:
+            self.explicit = {robot: [] for robot in self.robots}
+            for edge in graph.edges:
+                self.explicit[edge.source].append(
+                    _Explicit(
+                        edge.target,
+                        self.kinds[edge.target],
+                        edge.config,
+                        sensors.get(edge.config),
+                        edge,
+                    )
                 )
-            )
+        self.models: dict[str, list[SensorModel]] = {}
+        for vertex in graph.robots:
+            kind = team.robot_types.get(vertex.robot_type) if vertex.robot_type else None
+            self.models[vertex.id] = [sensors[name] for name in kind.sensors] if kind else []
         streams = np.random.SeedSequence(seed).spawn(len(self.robots))
         self.rng = {
             robot: np.random.default_rng(s) for robot, s in zip(self.robots, streams, strict=True)
         }
+        self.time = 0.0
+        self.poses: dict[str, Pose] = dict(self.initial)
 
-    def move(self, robot: str, pose: Pose) -> None:
-        """Place a vertex somewhere else (scenarios with motion)."""
-        self.poses[robot] = pose
+    # -- ground truth ----------------------------------------------------------------------
+    def pose_at(self, vertex: str, t: float) -> Pose:
+        """Where a robot or landmark is at simulated time ``t``."""
+        initial = self.initial[vertex]
+        if self.kinds[vertex] != "robot":
+            return initial
+        return self.motion.pose_at(vertex, initial, t)
+
+    def advance(self, t: float) -> None:
+        """Move everything to simulated time ``t``."""
+        self.time = t
+        if not self.motion.is_static:
+            self.poses = {v: self.pose_at(v, t) for v in self.initial}
+
+    def move(self, vertex: str, pose: Pose) -> None:
+        """Place a vertex somewhere else, by hand (tests)."""
+        self.initial[vertex] = pose
+        self.poses[vertex] = pose
+
+    def truth(self, robot: str, anchor: str) -> FloatArray:
+        """Ground truth of ``robot`` in the compass-aligned frame whose origin is ``anchor``."""
+        a, r = self.poses[anchor], self.poses[robot]
+        return np.array([r.x_m - a.x_m, r.y_m - a.y_m, r.z_m - a.z_m][: self.dims])
+
+    def truth_at(self, robot: str, anchor: str, t: float) -> FloatArray:
+        """:meth:`truth` at simulated time ``t`` (for estimates stamped in the past)."""
+        a, r = self.pose_at(anchor, t), self.pose_at(robot, t)
+        return np.array([r.x_m - a.x_m, r.y_m - a.y_m, r.z_m - a.z_m][: self.dims])
+
+    # -- perception --------------------------------------------------------------------------
+    def visible(self, robot: str) -> list[tuple[str, SensorModel]]:
+        """``(target, sensor)`` pairs the robot can use now (derived teams)."""
+        me = self.poses[robot]
+        blockers = None
+        out = []
+        for target, pose in self.poses.items():
+            if target == robot:
+                continue
+            for model in self.models[robot]:
+                if not model.can_sense(me, pose):
+                    continue
+                if self.occlusion_radius_m is not None:
+                    if blockers is None:
+                        blockers = [
+                            p
+                            for v, p in self.poses.items()
+                            if v not in (robot,) and self.kinds[v] == "robot"
+                        ]
+                    others = [p for p in blockers if p is not pose]
+                    if occluded(me, pose, others, self.occlusion_radius_m):
+                        break
+                out.append((target, model))
+        return out
 
     def detections(self, robot: str, stamp: float) -> Detections:
-        """What ``robot``'s perception reports now."""
+        """What ``robot``'s perception reports now (``stamp`` = simulated time)."""
         rng = self.rng[robot]
         me = self.poses[robot]
         items = []
-        for link in self.links[robot]:
-            target = self.poses[link.target]
-            true = body_offset(me, target, self.dims)
-            distance = float(np.linalg.norm(true))
-            if link.model is not None:
-                model = link.model
-                range_std = model.range_noise_std_m(distance)
-                bias = model.range_bias_m(distance)
-                lateral = model.bearing_std_rad
-            else:  # an explicit edge of a config we have no model for: its declared error
-                assert link.explicit is not None
-                range_std = sum(d.mean() for d in link.explicit.error.values())
-                bias, lateral = 0.0, 0.0
-            if (
-                link.explicit is None
-                and link.model is not None
-                and not link.model.can_sense(me, target)
-            ):
-                continue
-            position, covariance = _noisy(true, range_std, bias, lateral, rng)
-            items.append(
-                Detection(
-                    target=link.target,
-                    config=link.config,
-                    position=tuple(float(x) for x in position),
-                    covariance=tuple(tuple(float(x) for x in row) for row in covariance),
-                    stamp=stamp,
-                    error=dict(link.explicit.error) if link.explicit is not None else None,
-                    cost=dict(link.explicit.cost) if link.explicit is not None else None,
-                    target_kind="landmark" if link.target_kind == "landmark" else "robot",
+        if self.explicit is not None:
+            for link in self.explicit[robot]:
+                true = body_offset(me, self.poses[link.target], self.dims)
+                if link.model is not None:
+                    range_std = link.model.range_noise_std_m(float(np.linalg.norm(true)))
+                    bias, lateral = (
+                        link.model.range_bias_m(float(np.linalg.norm(true))),
+                        link.model.bearing_std_rad,
+                    )
+                else:  # a config we have no model for: noise of its declared error
+                    range_std, bias, lateral = (
+                        sum(d.mean() for d in link.edge.error.values()),
+                        0.0,
+                        0.0,
+                    )
+                position, covariance = _noisy(true, range_std, bias, lateral, rng)
+                items.append(
+                    self._detection(
+                        link.target,
+                        link.config,
+                        position,
+                        covariance,
+                        stamp,
+                        dict(link.edge.error),
+                        dict(link.edge.cost),
+                    )
                 )
-            )
+        else:
+            for target, model in self.visible(robot):
+                other = self.poses[target]
+                true = body_offset(me, other, self.dims)
+                distance = float(np.linalg.norm(true))
+                factor = model.view_angle_factor(me, other)
+                position, covariance = _noisy(
+                    true,
+                    model.range_noise_std_m(distance) * factor,
+                    model.range_bias_m(distance) * factor,
+                    model.bearing_std_rad * factor,
+                    rng,
+                )
+                error = model.error_distributions(distance, factor) if factor != 1.0 else None
+                items.append(
+                    self._detection(target, model.name, position, covariance, stamp, error, None)
+                )
         yaw = me.yaw_rad + rng.normal(0.0, self.compass_std_rad)
         return Detections(
             robot=robot,
@@ -168,7 +250,23 @@ class World:
             detections=tuple(items),
         )
 
-    def truth(self, robot: str, anchor: str) -> FloatArray:
-        """Ground truth of ``robot`` in the compass-aligned frame whose origin is ``anchor``."""
-        a, r = self.poses[anchor], self.poses[robot]
-        return np.array([r.x_m - a.x_m, r.y_m - a.y_m, r.z_m - a.z_m][: self.dims])
+    def _detection(
+        self,
+        target: str,
+        config: str,
+        position: FloatArray,
+        covariance: FloatArray,
+        stamp: float,
+        error: Mapping[str, object] | None,
+        cost: Mapping[str, object] | None,
+    ) -> Detection:
+        return Detection(
+            target=target,
+            config=config,
+            position=tuple(float(x) for x in position),
+            covariance=tuple(tuple(float(x) for x in row) for row in covariance),
+            stamp=stamp,
+            error=error,  # type: ignore[arg-type]
+            cost=cost,  # type: ignore[arg-type]
+            target_kind="landmark" if self.kinds[target] == "landmark" else "robot",
+        )
