@@ -181,6 +181,8 @@ class AgentCore:
         self.yaw_rad = 0.0
         self.yaw_std_rad = 0.0
         self._perception_stamp: float | None = None
+        self.waiting_reason: str | None = None
+        self._reported_reason: str | None = None
 
     # -- entry point ------------------------------------------------------------------------
     def handle(self, event: Event) -> list[Command]:
@@ -413,6 +415,10 @@ class AgentCore:
         elif self.graph is not None and self.graph.frame_of(self.robot_id) is None:
             self._set_waiting()
         after = (self.state, self.frame, self.epoch, self.parent)
+        if self.waiting_reason != self._reported_reason:
+            self._reported_reason = self.waiting_reason
+            if self.waiting_reason is not None:
+                out.append(LogLine("info", f"{self.state}: {self.waiting_reason}"))
         if after[0] != before[0] or after[1] != before[1]:
             out.append(
                 LogLine(
@@ -458,35 +464,38 @@ class AgentCore:
         """Our estimate under the current graph; ``_HOLD`` to keep the current one; ``None``."""
         graph = self.graph
         if graph is None:
-            return None
+            return self._why("no control graph yet")
         frame = graph.frame_of(self.robot_id)
         if frame is None:
-            return None
+            return self._why(f"not in control graph epoch {graph.epoch}")
         dims = self.config.dims
         if frame.anchor == self.robot_id:
+            self.waiting_reason = None
             return "aligned", frame.anchor, None, np.zeros(dims), np.zeros((dims, dims)), 0
         link = graph.parents.get(self.robot_id)
         if link is None:
-            return None
-        track = self.tracks.get((link.parent, link.config))
-        if track is None:
+            return self._why(f"no local anchor in epoch {graph.epoch}")
+        key = (link.parent, link.config)
+        if key not in self.tracks:
             # Fall back to any configuration we see the parent with.
-            candidates = [
-                t for (target, _), t in sorted(self.tracks.items()) if target == link.parent
-            ]
-            track = candidates[0] if candidates else None
-        if track is None or now - track.last_update > self.config.detection_timeout_s:
-            return None
+            key = next((k for k in sorted(self.tracks) if k[0] == link.parent), key)
+        track = self.tracks.get(key)
+        observed = self._observed.get(key)
+        if track is None or observed is None:
+            return self._why(f"local anchor {link.parent} not detected")
+        # Freshness by our own receive time: the perception's clock need not be ours.
+        if now - observed.last_seen > self.config.detection_timeout_s:
+            return self._why(f"local anchor {link.parent} lost from sight")
         state: PoseState = "aligned"
         landmark_anchor = link.parent == frame.anchor and frame.anchor not in graph.members
         if landmark_anchor:
             parent_position, parent_cov, parent_hops = np.zeros(dims), np.zeros((dims, dims)), 0
         else:
             if link.parent not in self.live_robots:
-                return None
+                return self._why(f"local anchor {link.parent} is not alive")
             received = self.poses.get(link.parent)
             if received is None:
-                return None
+                return self._why(f"no pose from local anchor {link.parent} yet")
             pose, at = received
             if (
                 pose.state == "waiting"
@@ -496,22 +505,33 @@ class AgentCore:
                 or len(pose.position) != dims
                 or now - at > self.config.pose_timeout_s
             ):
-                return None
+                return self._why(
+                    f"local anchor {link.parent} is not aligned in frame {frame.anchor} "
+                    f"({pose.state}, frame {pose.frame}, {now - at:.1f} s old)"
+                )
             if pose.epoch != graph.epoch:
                 unchanged = (
                     self.state == "aligned"
                     and self.parent == link.parent
                     and self.frame == frame.anchor
                 )
-                return _HOLD if unchanged and pose.epoch < graph.epoch else None
+                if unchanged and pose.epoch < graph.epoch:
+                    return _HOLD
+                return self._why(f"local anchor {link.parent} is at epoch {pose.epoch}")
             if pose.state == "stale":
                 state = "stale"  # our parent is degraded, so are we
             parent_position = np.asarray(pose.position, dtype=np.float64)
             parent_cov = np.asarray(pose.covariance, dtype=np.float64)
             parent_hops = pose.hops
+        self.waiting_reason = None
         position = parent_position - track.offset
         covariance = parent_cov + track.covariance
         return state, frame.anchor, link.parent, position, covariance, parent_hops + 1
+
+    def _why(self, reason: str) -> None:
+        """Remember why we have no estimate (logged by the caller when it changes)."""
+        self.waiting_reason = reason
+        return None
 
 
 _HOLD = "hold"

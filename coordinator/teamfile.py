@@ -34,7 +34,17 @@ from protocol.keys import InvalidChunkError, validate_chunk
 __all__ = ["TOP_LEVEL_KEYS", "Team", "TeamFileError", "load_team_file", "parse_team"]
 
 TOP_LEVEL_KEYS = frozenset(
-    {"team", "robots", "landmarks", "edges", "robot_types", "occlusion_radius_m", "description"}
+    {
+        "team",
+        "robots",
+        "landmarks",
+        "edges",
+        "robot_types",
+        "occlusion_radius_m",
+        "description",
+        "motion",  # read by the simulator (sim_harness.motion)
+        "sim",  # simulator settings (sim_harness.scenarios)
+    }
 )
 
 

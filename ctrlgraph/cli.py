@@ -65,8 +65,10 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     select.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     from ctrlgraph.runtime_cli import add_runtime_commands
+    from ctrlgraph.sim_cli import add_sim_command
 
-    parser.set_defaults(handlers={"select": _select, **add_runtime_commands(commands)})
+    handlers = {"select": _select, **add_runtime_commands(commands), **add_sim_command(commands)}
+    parser.set_defaults(handlers=handlers)
     return parser
 
 

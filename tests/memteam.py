@@ -32,6 +32,7 @@ class MemoryTeam:
     network: MemoryNetwork = field(default_factory=MemoryNetwork)
     clock: Clock = field(default_factory=Clock)
     nodes: dict[str, Node] = field(default_factory=dict)
+    perception_offset_s: float = 0.0  # the perception's clock may differ from the agents'
 
     def __post_init__(self) -> None:
         self.world = World(self.team, seed=self.seed)
@@ -71,7 +72,8 @@ class MemoryTeam:
         self.clock.now += dt
         for robot in robots or list(self.nodes):
             if robot in self.world.robots:
-                payload = encode(self.world.detections(robot, self.clock.now))
+                stamp = self.clock.now + self.perception_offset_s
+                payload = encode(self.world.detections(robot, stamp))
                 self.world_transport.publish(
                     keys.robot_key(self.name, robot, "detections"), payload
                 )

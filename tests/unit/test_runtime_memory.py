@@ -238,3 +238,15 @@ async def test_min_id_strategy_anchors_the_lowest_id(example) -> None:
     graph = team.graph_of("6")
     assert graph.anchor == "1" and graph.strategy == "min-id"
     assert team.nodes["6"].agent.hops == 5
+
+
+async def test_the_perception_clock_need_not_match_the_agents_clock(example) -> None:
+    # Simulated time starts at 0 while the agents' clocks read about 1000 s: freshness is judged
+    # by receive time, the Kalman filter by the perception's own stamps.
+    team = MemoryTeam(example.team("zigzag6"), perception_offset_s=-1000.0)
+    await team.start()
+    await team.run(3.0)
+    err = errors(team)
+    assert set(err) == set(team.nodes)
+    pose = team.nodes["6"].agent.pose_message(team.clock.now)
+    assert pose.stamp == pytest.approx(team.clock.now - 1000.0, abs=0.2)  # the perception's time

@@ -1,0 +1,257 @@
+"""Run a scenario trial: real agent processes against the simulated world, errors measured.
+
+This process plays the world: it owns simulated time and ground truth, moves the robots, and
+publishes every robot's detections on the same keys a real robot's perception would use. The
+team is real: one ``ctrlgraph agent`` process per robot, on the embedded Zenoh peer default
+(they connect to this process's session and find each other by gossip). Meanwhile it watches the
+team over Zenoh, samples each robot's latest estimate at every world step and compares it with
+ground truth at the estimate's own simulated time.
+
+Simulated time runs at ``rtf`` times the wall clock. A trial first waits, robots standing still,
+until the team has formed (every robot aligned under one stable graph); motion and measurement
+start then, for ``duration_s`` simulated seconds.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ctrlgraph.observer import TeamObserver
+from protocol import keys
+from protocol.messages import ControlGraphMessage, Message, Pose, encode
+from protocol.zenoh_transport import ZenohOptions, open_transport
+from sim_harness.evaluation import ErrorLog
+from sim_harness.scenarios import Scenario
+from sim_harness.world import World
+
+__all__ = ["SimOptions", "TrialResult", "run_trial"]
+
+STALE_SAMPLE_S = 1.0  # an estimate older than this (simulated) counts as unaligned
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How trials run."""
+
+    duration_s: float
+    rtf: float = 1.0
+    rate_hz: float = 10.0
+    lease_ms: int = 1000
+    warmup_timeout_s: float = 60.0
+    settle_s: float = 1.0
+    agent_args: tuple[str, ...] = ()
+    agent_log_level: str = "warning"
+
+
+@dataclass
+class TrialResult:
+    """What one trial measured."""
+
+    strategy: str
+    seed: int
+    anchors: Counter[str] = field(default_factory=Counter)
+    anchor_changes: list[tuple[float, str, int]] = field(default_factory=list)
+    formed_after_s: float | None = None
+    epochs: int = 0
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def _die_with_parent() -> None:
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+
+
+async def run_trial(
+    scenario: Scenario,
+    strategy: str,
+    seed: int,
+    options: SimOptions,
+    log: ErrorLog,
+    *,
+    recorder: Any = None,
+    time_offset: float = 0.0,
+    progress: Callable[[float, str], None] | None = None,
+) -> TrialResult:
+    """Run one trial of ``scenario`` under ``strategy`` (``min-id`` or ``optimal``)."""
+    team = f"sim{os.getpid()}x{seed % 100000}{strategy.replace('-', '')}"
+    world = World(scenario.team, seed=seed, motion=scenario.motion, dims=scenario.dims)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    transport = await open_transport(
+        ZenohOptions(listen=(endpoint,), multicast_scouting=False, lease_ms=options.lease_ms)
+    )
+    result = TrialResult(strategy, seed)
+    clock = {"sim": 0.0, "start": math.inf}
+    latest: dict[str, Pose] = {}
+
+    def on_message(key: str, message: Message) -> None:
+        if isinstance(message, Pose):
+            latest[message.robot] = message
+        elif isinstance(message, ControlGraphMessage) and recorder is not None:
+            pass
+        if recorder is not None:
+            recorder.on_message(key, message, stamp=time_offset + clock["sim"])
+
+    observer = TeamObserver(transport, team, on_message=on_message)
+    observer.start()
+    agents: list[subprocess.Popen[bytes]] = []
+    python = sys.executable
+    for robot in world.robots:
+        command = [python, "-m", "ctrlgraph", "agent", "--team", team, "--id", robot]
+        command += ["--strategy", strategy, "--dims", str(world.dims), *options.agent_args]
+        command += ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0"]
+        command += ["--lease-ms", str(options.lease_ms), "--log-level", options.agent_log_level]
+        agents.append(
+            subprocess.Popen(
+                command,
+                stdin=subprocess.DEVNULL,
+                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,  # noqa: PLW1509
+            )
+        )
+    step = 1.0 / options.rate_hz
+    robots = world.robots
+    last_sampled: dict[str, float] = {}
+    wall_started = time.perf_counter()
+    try:
+        formed_at: float | None = None
+        stable_since = time.perf_counter()
+        last_epoch = -1
+        next_wall = time.perf_counter()
+        measuring = False
+        while True:
+            now_wall = time.perf_counter()
+            sim = clock["sim"]
+            if measuring:
+                world.advance(sim - clock["start"])
+            for robot in robots:
+                transport.publish(
+                    keys.robot_key(team, robot, "detections"), encode(world.detections(robot, sim))
+                )
+            graph = observer.view.graph
+            if graph is not None and graph.epoch != last_epoch:
+                if result.anchor_changes == [] or result.anchor_changes[-1][1] != graph.anchor:
+                    offset = sim - clock["start"] if measuring else -1.0
+                    result.anchor_changes.append((offset, graph.anchor, graph.epoch))
+                last_epoch = graph.epoch
+                stable_since = now_wall
+                result.epochs += 1
+            if not measuring:
+                formed = graph is not None and all(
+                    (p := latest.get(r)) is not None
+                    and p.state == "aligned"
+                    and p.epoch == graph.epoch
+                    for r in robots
+                )
+                waited = now_wall - wall_started
+                if (
+                    formed and now_wall - stable_since >= options.settle_s
+                ) or waited > options.warmup_timeout_s:
+                    measuring = True
+                    clock["start"] = sim
+                    formed_at = waited if formed else None
+                    result.formed_after_s = formed_at
+                    if recorder is not None:
+                        recorder.event(
+                            time_offset + sim,
+                            f"{strategy}: measuring"
+                            + (
+                                f" (team formed after {waited:.1f} s)"
+                                if formed
+                                else " (team did not form)"
+                            ),
+                        )
+                elif progress is not None:
+                    progress(0.0, f"{strategy}: team forming ({waited:.0f} s)")
+            else:
+                elapsed = sim - clock["start"]
+                _sample(
+                    world,
+                    robots,
+                    latest,
+                    last_sampled,
+                    sim,
+                    clock["start"],
+                    elapsed,
+                    log,
+                    recorder,
+                    time_offset,
+                )
+                if graph is not None:
+                    result.anchors[graph.anchor] += 1
+                if progress is not None:
+                    progress(
+                        min(1.0, elapsed / options.duration_s), f"{strategy}: t = {elapsed:5.1f} s"
+                    )
+                if elapsed >= options.duration_s:
+                    break
+            clock["sim"] = sim + step
+            next_wall += step / options.rtf
+            await asyncio.sleep(max(0.0, next_wall - time.perf_counter()))
+            if any(a.poll() is not None for a in agents) and not measuring:
+                raise RuntimeError("an agent process exited during start-up")
+    finally:
+        for agent in agents:
+            if agent.poll() is None:
+                agent.send_signal(signal.SIGTERM)
+        for agent in agents:
+            try:
+                agent.wait(10)
+            except subprocess.TimeoutExpired:
+                agent.kill()
+                agent.wait()
+        observer.close()
+        await transport.close()
+    return result
+
+
+def _sample(
+    world: World,
+    robots: list[str],
+    latest: dict[str, Pose],
+    last_sampled: dict[str, float],
+    sim: float,
+    start: float,
+    elapsed: float,
+    log: ErrorLog,
+    recorder: Any,
+    time_offset: float,
+) -> None:
+    """One sample per robot per world step, from its latest estimate."""
+    for robot in robots:
+        pose = latest.get(robot)
+        if pose is None or pose.state != "aligned" or pose.frame is None or pose.position is None:
+            log.not_aligned(robot, elapsed)
+            continue
+        if sim - pose.stamp > STALE_SAMPLE_S:
+            log.not_aligned(robot, elapsed)
+            continue
+        if pose.stamp <= last_sampled.get(robot, -math.inf) or pose.stamp < start:
+            continue  # nothing new since the last step (or from before the measurement)
+        last_sampled[robot] = pose.stamp
+        frame = pose.frame
+        truth = world.truth_at(robot, frame, max(0.0, pose.stamp - start))
+        error = float(np.linalg.norm(np.asarray(pose.position) - truth))
+        log.aligned(robot, error, pose.hops, elapsed, pose.parent)
+        if recorder is not None:
+            recorder.log_truth(robot, world.truth(robot, frame), time_offset + sim)
+            recorder.log_error(robot, error, time_offset + pose.stamp)
