@@ -528,8 +528,8 @@ class AgentCore:
         covariance = parent_cov + track.covariance
         return state, frame.anchor, link.parent, position, covariance, parent_hops + 1
 
-    def _why(self, reason: str) -> None:
-        """Remember why we have no estimate (logged by the caller when it changes)."""
+    def _why(self, reason: str) -> _Estimate | str | None:
+        """Remember why we have no estimate (logged when it changes); the no-estimate result."""
         self.waiting_reason = reason
         return None
 

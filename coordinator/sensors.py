@@ -221,6 +221,21 @@ SENSORS: Mapping[str, SensorModel] = {
             (0.030, 10.0, 0.050, 0.0),
             vertical_fov_rad=math.radians(10.0),
         ),
+        # The UAV's fixed front camera reading the marker on top of the UGV (thesis 5.5): an
+        # ar_pose-style marker error growing with distance and with the viewing angle.
+        SensorModel(
+            "uav_camera",
+            0.5,
+            (33.0, 50.0),
+            math.radians(90.0),
+            0.2,
+            4.0,
+            0.003,
+            "camera",
+            (0.015, 0.2, 0.004, 0.120, 0.004, 0.006),
+            vertical_fov_rad=math.radians(120.0),
+            view_angle_gain=1.5,
+        ),
     )
 }
 

@@ -41,8 +41,9 @@ class Progress:
         elif overall - self._last_plain >= 0.1 or overall >= 1.0:
             self._last_plain = overall
             elapsed = time.monotonic() - self.started
+            trial = f"{self.done + 1}/{self.total}"
             self.stream.write(
-                f"progress {overall * 100:5.1f}% ({elapsed:.0f} s) trial {self.done + 1}/{self.total}: {text}\n"
+                f"progress {overall * 100:5.1f}% ({elapsed:.0f} s) trial {trial}: {text}\n"
             )
             self.stream.flush()
 
@@ -90,7 +91,8 @@ def _table(scenario: Any, document: dict[str, Any], anchors_in: dict[str, set[st
                 if stats["n"] == 0
                 else f"{_fmt(stats['mean_error_m'])} ({_fmt(stats['std_m'])})"
             )
-            row += f" {cell:<24} {stats['hops'] if stats['hops'] is not None else '-':>4} {stats['n']:>6} {stats['unaligned']:>6}"
+            hops = stats["hops"] if stats["hops"] is not None else "-"
+            row += f" {cell:<24} {hops:>4} {stats['n']:>6} {stats['unaligned']:>6}"
         if len(keys) == 2:
             row += f" {_p(entry.get('p_value')):>22}"
         if robot in focus:
@@ -212,19 +214,32 @@ async def _run(args: argparse.Namespace) -> int:
         "robots": compare(robots, logs),
         "runs": trials_info,
     }
+    window = max(1.0, duration / 15.0)
     for robot in scenario.focus:
         document.setdefault("timeline", {})[robot] = {
-            key: _timeline(log, robot) for key, log in logs.items()
+            key: _timeline(log, robot, window) for key, log in logs.items()
         }
     print(_table(scenario, document, anchors_in))
-    if scenario.name == "overtake4" or (scenario.focus and scenario.motion.robots):
+    if scenario.focus and scenario.motion.robots:
+        from sim_harness.motion import Circle
+
         for robot in scenario.focus:
+            circle = scenario.motion.robots.get(robot)
+            figure = "Figure 13" if isinstance(circle, Circle) else "Figure 12"
             for key, rows in document["timeline"][robot].items():
-                print(f"\nrobot {robot} over time ({key.replace('_', '-')}; Figure 12):")
+                print(f"\nrobot {robot} over time ({key.replace('_', '-')}; thesis {figure}):")
                 for row in rows:
-                    err = _fmt(row["mean_error_m"])
+                    mean = _fmt(row["mean_error_m"])
+                    where = ""
+                    if isinstance(circle, Circle):
+                        mid = row["t_s"] + window / 2
+                        turned = circle.phase_rad + 2 * math.pi * mid / circle.period_s
+                        where = f"  viewing angle {math.degrees(turned) % 360:5.1f} deg"
+                    anchor = row["local_anchor"] or "-"
+                    aligned = row["aligned_fraction"] * 100
                     print(
-                        f"  t {row['t_s']:5.0f} s  error {err:>6} m  local anchor {row['local_anchor'] or '-':<4} aligned {row['aligned_fraction'] * 100:3.0f} %"
+                        f"  t {row['t_s']:5.0f} s{where}  error {mean:>6} m  "
+                        f"local anchor {anchor:<9} aligned {aligned:3.0f} %"
                     )
         changes = [
             c for info in trials_info for c in info["anchor_changes"] if c["t_s"] is not None
@@ -242,7 +257,6 @@ async def _run(args: argparse.Namespace) -> int:
         recorder.rec.disconnect()
         if args.rrd:
             print(f"recording: {args.rrd}  (open it with: rerun {args.rrd})")
-    _ = math
     return 0
 
 

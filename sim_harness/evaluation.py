@@ -55,7 +55,7 @@ class ErrorLog:
         """An aligned estimate with this error."""
         self.errors[robot].append(error_m)
         self.hops[robot][hops] += 1
-        self.series[robot].append((t, error_m, parent))
+        self.series[robot].append((t, error_m, parent if parent is not None else "(anchor)"))
 
     def not_aligned(self, robot: str, t: float) -> None:
         """An estimate that was waiting or stale."""

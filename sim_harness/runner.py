@@ -125,7 +125,7 @@ async def run_trial(
             subprocess.Popen(
                 command,
                 stdin=subprocess.DEVNULL,
-                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,  # noqa: PLW1509
+                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
             )
         )
     step = 1.0 / options.rate_hz

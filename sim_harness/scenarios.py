@@ -5,16 +5,17 @@ A scenario is a team file (``docs/team-file.md``) plus, optionally, ``motion``
 simulated seconds), ``focus`` (the robots the thesis reports on) and ``dims``.
 ``ctrlgraph sim --dump NAME`` prints a built-in one as a starting point for your own.
 
-| name | thesis | what happens |
-|---|---|---|
-| ``line3`` | 5.2, Fig. 4b | three standing robots; optimal anchor 2 instead of 1 |
-| ``zigzag6`` | 5.2, Fig. 4a | six standing robots; robot 6 three hops from the anchor instead of five |
-| ``center4-moving`` | 5.3, Fig. 8a | four robots moving forward in formation; anchor 2 (centre) instead of 1 (front) |
-| ``overtake4`` | 5.4, Fig. 11-12 | robot 4, three times faster, overtakes; its local anchor moves 3 -> 2 -> 1 until it is the global anchor |
-| ``uav-ugv`` | 5.5, Fig. 13 | a UAV circling a UGV, 3D; error depends on the viewing angle |
-| ``hetero9-line`` | 6.2, Fig. 14-15 | nine robots of types 2 and 3 in a line |
-| ``hetero7-square`` | 6.2, Fig. 16-17 | seven robots of types 2 and 3 in a square |
-| ``type1-11`` | 6.2, Fig. 18 | eleven type 1 robots; mean and max criteria pick different anchors |
+- ``line3`` (5.2, Fig. 4b): three standing robots; optimal anchor 2 instead of 1.
+- ``zigzag6`` (5.2, Fig. 4a): six standing robots; robot 6 three hops from the anchor, not five.
+- ``center4-moving`` (5.3, Fig. 8a): four robots moving forward in formation; anchor 2 (centre)
+  instead of 1 (front).
+- ``overtake4`` (5.4, Fig. 11-12): robot 4, three times faster, overtakes; its local anchor moves
+  3 -> 2 -> 1 until it is the global anchor.
+- ``uav-ugv`` (5.5, Fig. 13): a UAV circling a UGV, 3D; the error depends on the viewing angle.
+- ``hetero9-line`` (6.2, Fig. 14-15): nine robots of types 2 and 3 in a line.
+- ``hetero7-square`` (6.2, Fig. 16-17): seven robots of types 2 and 3 in a square.
+- ``type1-11`` (6.2, Fig. 18): eleven type 1 robots; mean and max criteria pick different
+  anchors.
 """
 
 from __future__ import annotations

@@ -237,7 +237,9 @@ class World:
                     model.bearing_std_rad * factor,
                     rng,
                 )
-                error = model.error_distributions(distance, factor) if factor != 1.0 else None
+                error = (
+                    model.error_distributions(distance, factor) if model.view_angle_gain else None
+                )
                 items.append(
                     self._detection(target, model.name, position, covariance, stamp, error, None)
                 )
