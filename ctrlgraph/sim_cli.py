@@ -167,6 +167,7 @@ async def _run(args: argparse.Namespace) -> int:
     for strategy in strategies:
         for trial, seed in enumerate(seeds):
             if recorder is not None:
+                recorder.reset()  # a new team: its epochs start again at 1
                 recorder.event(
                     offset, f"trial {trial + 1} with the {strategy} anchor (seed {seed})"
                 )

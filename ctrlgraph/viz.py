@@ -126,6 +126,12 @@ class TeamRecorder:
         self._landmarks: set[str] = set()
         self._styled: set[str] = set()
 
+    def reset(self) -> None:
+        """Forget the team's state (a new trial: epochs start again at 1)."""
+        self.graph = None
+        self._monitoring.clear()
+        self._landmarks.clear()
+
     def _time(self, stamp: float) -> None:
         if self.wall_clock:
             self.rec.set_time(TIMELINE, timestamp=stamp)
@@ -242,7 +248,9 @@ class TeamRecorder:
         self._time(stamp)
         self.rec.log(
             f"world/truth/{robot}",
-            self.rr.Points3D([_xyz(position)], radii=0.03, colors=[(20, 20, 20)], labels=[robot]),
+            self.rr.Points3D(
+                [_xyz(position)], radii=0.025, colors=[(235, 235, 235)], labels=[robot]
+            ),
         )
 
     def log_error(self, robot: str, error_m: float, stamp: float) -> None:
