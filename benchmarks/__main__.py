@@ -8,6 +8,7 @@ import sys
 BENCHMARKS = {
     "anchor": "benchmarks.anchor",
     "runtime": "benchmarks.runtime",
+    "scale": "benchmarks.scale",
     "select_process": "benchmarks.select_process",
 }
 

@@ -50,6 +50,7 @@ class ErrorLog:
         default_factory=lambda: defaultdict(list)
     )
     anchors: Counter[str] = field(default_factory=Counter)
+    lags_s: list[float] = field(default_factory=list)  # simulated age of each sampled estimate
 
     def aligned(self, robot: str, error_m: float, hops: int, t: float, parent: str | None) -> None:
         """An aligned estimate with this error."""

@@ -67,6 +67,17 @@ class TrialResult:
     anchor_changes: list[tuple[float, str, int]] = field(default_factory=list)
     formed_after_s: float | None = None
     epochs: int = 0
+    measured_wall_s: float = 0.0  # wall-clock time of the measured window
+    agent_cpu_s: list[float] = field(default_factory=list)  # per agent, during that window
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc; 0 if unavailable)."""
+    try:
+        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()  # noqa: SIM115
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _free_port() -> int:
@@ -138,6 +149,8 @@ async def run_trial(
         last_epoch = -1
         next_wall = time.perf_counter()
         measuring = False
+        measure_started = 0.0
+        cpu_before: list[float] = []
         while True:
             now_wall = time.perf_counter()
             sim = clock["sim"]
@@ -167,6 +180,8 @@ async def run_trial(
                     formed and now_wall - stable_since >= options.settle_s
                 ) or waited > options.warmup_timeout_s:
                     measuring = True
+                    measure_started = now_wall
+                    cpu_before = [_cpu_seconds(a.pid) for a in agents]
                     clock["start"] = sim
                     formed_at = waited if formed else None
                     result.formed_after_s = formed_at
@@ -203,6 +218,11 @@ async def run_trial(
                         min(1.0, elapsed / options.duration_s), f"{strategy}: t = {elapsed:5.1f} s"
                     )
                 if elapsed >= options.duration_s:
+                    result.measured_wall_s = time.perf_counter() - measure_started
+                    result.agent_cpu_s = [
+                        _cpu_seconds(a.pid) - before
+                        for a, before in zip(agents, cpu_before, strict=True)
+                    ]
                     break
             clock["sim"] = sim + step
             next_wall += step / options.rtf
@@ -248,6 +268,7 @@ def _sample(
         if pose.stamp <= last_sampled.get(robot, -math.inf) or pose.stamp < start:
             continue  # nothing new since the last step (or from before the measurement)
         last_sampled[robot] = pose.stamp
+        log.lags_s.append(sim - pose.stamp)
         frame = pose.frame
         truth = world.truth_at(robot, frame, max(0.0, pose.stamp - start))
         error = float(np.linalg.norm(np.asarray(pose.position) - truth))
