@@ -58,11 +58,13 @@ def _percentile(values: list[float], q: float) -> float:
     )
 
 
-async def measure(count: int, rtf: float, duration_s: float, seed: int) -> dict[str, Any]:
+async def measure(
+    count: int, rtf: float, duration_s: float, seed: int, topology: str = "mesh"
+) -> dict[str, Any]:
     """One measured run of a ``count``-robot grid at ``rtf``."""
     scenario = grid_team(count, seed)
     log = ErrorLog()
-    options = SimOptions(duration_s=duration_s, rtf=rtf, warmup_timeout_s=180.0)
+    options = SimOptions(duration_s=duration_s, rtf=rtf, warmup_timeout_s=180.0, topology=topology)
     result = await run_trial(scenario, "optimal", seed, options, log)
     robots = [v.id for v in scenario.team.graph.robots]
     aligned = sum(len(log.errors.get(r, [])) for r in robots)
@@ -70,6 +72,7 @@ async def measure(count: int, rtf: float, duration_s: float, seed: int) -> dict[
     achieved = duration_s / result.measured_wall_s if result.measured_wall_s else math.nan
     cpu = [c / result.measured_wall_s for c in result.agent_cpu_s] if result.measured_wall_s else []
     return {
+        "topology": topology,
         "agents": count,
         "rtf": rtf,
         "achieved_rtf": achieved,
@@ -85,7 +88,8 @@ def _line(row: dict[str, Any]) -> str:
     ratio = row["achieved_rtf"] / row["rtf"]
     formed_text = "-" if formed is None else f"{formed:.1f} s"
     return (
-        f"{row['agents']:>4} agents  rtf {row['rtf']:.2f} -> achieved {row['achieved_rtf']:.3f} "
+        f"{row['topology']:<6} {row['agents']:>4} agents  rtf {row['rtf']:.2f} "
+        f"-> achieved {row['achieved_rtf']:.3f} "
         f"({ratio:.2f}x of target)  aligned {row['aligned_share'] * 100:5.1f} %  "
         f"estimate age p95 {row['lag_p95_s'] * 1e3:5.0f} ms  "
         f"agent CPU {row['cpu_mean'] * 100:4.1f} %  formed {formed_text}"
@@ -102,18 +106,21 @@ def sustained(row: dict[str, Any]) -> bool:
 
 
 async def _main(args: argparse.Namespace) -> int:
-    best = None
     print("real time (rtf 1, 10 Hz detections); baseline = real time", flush=True)
-    for count in args.sizes:
-        row = await measure(count, 1.0, args.duration, args.seed)
-        ok = sustained(row)
-        print(_line(row) + ("  sustained" if ok else "  NOT sustained"), flush=True)
-        if ok:
-            best = count
-    print(f"largest team sustained in real time: {best if best is not None else 'none'} agents")
-    if args.large:
-        row = await measure(args.large, args.large_rtf, args.duration, args.seed)
-        print(_line(row) + ("  sustained" if sustained(row) else "  NOT sustained"))
+    for topology in args.topologies:
+        best = None
+        for count in args.sizes:
+            row = await measure(count, 1.0, args.duration, args.seed, topology)
+            ok = sustained(row)
+            print(_line(row) + ("  sustained" if ok else "  NOT sustained"), flush=True)
+            if ok:
+                best = count
+        print(
+            f"{topology}: largest team sustained in real time: {best or 'none'} agents", flush=True
+        )
+        if args.large:
+            row = await measure(args.large, args.large_rtf, args.duration, args.seed, topology)
+            print(_line(row) + ("  sustained" if sustained(row) else "  NOT sustained"), flush=True)
     return 0
 
 
@@ -124,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--large", type=int, default=50)
     parser.add_argument("--large-rtf", type=float, default=0.5)
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--topologies", nargs="*", default=["mesh", "router"])
     return asyncio.run(_main(parser.parse_args(argv)))
 
 

@@ -143,7 +143,11 @@ async def _run(args: argparse.Namespace) -> int:
         args.policy,
     )
     options = SimOptions(
-        duration_s=duration, rtf=args.rtf, rate_hz=args.rate, agent_args=agent_args
+        duration_s=duration,
+        rtf=args.rtf,
+        rate_hz=args.rate,
+        agent_args=agent_args,
+        topology=args.topology,
     )
     import numpy as np
 
@@ -303,6 +307,13 @@ def add_sim_command(commands: Any) -> dict[str, Any]:
         default=None,
         metavar="TARGET",
         help="log live to Rerun: 'spawn', 'connect' or a rerun+http:// URL",
+    )
+    sim.add_argument(
+        "--topology",
+        choices=("mesh", "router"),
+        default="mesh",
+        help="mesh: embedded peers (default); router: this process routes, agents are clients "
+        "(large teams)",
     )
     sim.add_argument(
         "--dump", action="store_true", help="print the scenario as a team file and exit"

@@ -55,6 +55,10 @@ class SimOptions:
     settle_s: float = 1.0
     agent_args: tuple[str, ...] = ()
     agent_log_level: str = "warning"
+    # "mesh": embedded peers, gossip builds a full mesh (the default: no router anywhere).
+    # "router": this process is a Zenoh router and the agents are clients -- one link each,
+    # which is what large teams need (a full mesh of K peers costs every agent K links).
+    topology: str = "mesh"
 
 
 @dataclass
@@ -108,8 +112,11 @@ async def run_trial(
     team = f"sim{os.getpid()}x{seed % 100000}{strategy.replace('-', '')}"
     world = World(scenario.team, seed=seed, motion=scenario.motion, dims=scenario.dims)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    mode = "router" if options.topology == "router" else "peer"
     transport = await open_transport(
-        ZenohOptions(listen=(endpoint,), multicast_scouting=False, lease_ms=options.lease_ms)
+        ZenohOptions(
+            mode=mode, listen=(endpoint,), multicast_scouting=False, lease_ms=options.lease_ms
+        )
     )
     result = TrialResult(strategy, seed)
     clock = {"sim": 0.0, "start": math.inf}
@@ -130,7 +137,10 @@ async def run_trial(
     for robot in world.robots:
         command = [python, "-m", "ctrlgraph", "agent", "--team", team, "--id", robot]
         command += ["--strategy", strategy, "--dims", str(world.dims), *options.agent_args]
-        command += ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0"]
+        if options.topology == "router":
+            command += ["--mode", "client", "--connect", endpoint]
+        else:
+            command += ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0"]
         command += ["--lease-ms", str(options.lease_ms), "--log-level", options.agent_log_level]
         agents.append(
             subprocess.Popen(
