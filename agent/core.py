@@ -37,6 +37,7 @@ from coordinator.sensors import SENSORS, SensorModel
 from protocol import keys
 from protocol.commands import Command, LogLine, Publish, elected_coordinator
 from protocol.distributions import Distribution
+from protocol.events import CoordinatorsChanged, RobotsChanged, Tick
 from protocol.ids import natural_key
 from protocol.messages import (
     ControlGraphMessage,
@@ -84,13 +85,6 @@ class AgentConfig:
 
 
 @dataclass(frozen=True)
-class Tick:
-    """Time passes (the runtime sends this periodically)."""
-
-    now: float
-
-
-@dataclass(frozen=True)
 class DetectionsReceived:
     """Our own perception's output."""
 
@@ -111,22 +105,6 @@ class ControlGraphReceived:
     """An announcement from some coordinator (filtered here)."""
 
     message: ControlGraphMessage
-    now: float
-
-
-@dataclass(frozen=True)
-class RobotsChanged:
-    """The set of robots whose liveliness tokens are alive."""
-
-    live: frozenset[str]
-    now: float
-
-
-@dataclass(frozen=True)
-class CoordinatorsChanged:
-    """The set of live coordinator candidates."""
-
-    live: frozenset[str]
     now: float
 
 

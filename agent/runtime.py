@@ -25,6 +25,7 @@ from coordinator import core as coord_core
 from coordinator.core import CoordinatorConfig, CoordinatorCore
 from protocol import keys
 from protocol.commands import LogLine, Publish
+from protocol.events import CoordinatorsChanged, RobotsChanged, Tick
 from protocol.ids import natural_sorted
 from protocol.messages import (
     ControlGraphMessage,
@@ -122,6 +123,11 @@ class Node:
             self._carry_out(list(self.coordinator.handle(event)))
             self._schedule_wakeup()
 
+    def _both(self, event: Tick | RobotsChanged | CoordinatorsChanged) -> None:
+        """Events both cores take: the same object goes to each."""
+        self._agent(event)
+        self._coordinator(event)
+
     def _schedule_wakeup(self) -> None:
         """Wake the coordinator exactly when its debounce ends, not at the next tick."""
         assert self.coordinator is not None
@@ -137,7 +143,7 @@ class Node:
 
     def _wake(self) -> None:
         self._wakeup = None
-        self._coordinator(coord_core.Tick(self.clock()))
+        self._coordinator(Tick(self.clock()))
 
     # -- inbound ------------------------------------------------------------------------------
     def _reject(self, key: str, error: Exception) -> None:
@@ -234,8 +240,7 @@ class Node:
         self.log.info("[%s] robot %s %s", self.name, robot, "joined" if alive else "left")
         live = frozenset(self._live_robots)
         now = self.clock()
-        self._agent(agent_core.RobotsChanged(live, now))
-        self._coordinator(coord_core.RobotsChanged(live, now))
+        self._both(RobotsChanged(live, now))
 
     def _on_candidate_token(self, key: str, alive: bool) -> None:
         candidate = key.rsplit("/", 1)[-1]
@@ -243,8 +248,7 @@ class Node:
         live = frozenset(self._live_candidates)
         self.log.info("[%s] coordinator candidates: %s", self.name, ", ".join(natural_sorted(live)))
         now = self.clock()
-        self._agent(agent_core.CoordinatorsChanged(live, now))
-        self._coordinator(coord_core.CoordinatorsChanged(live, now))
+        self._both(CoordinatorsChanged(live, now))
 
     # -- lifecycle ----------------------------------------------------------------------------
     async def start(self) -> None:
@@ -312,8 +316,7 @@ class Node:
     def tick(self) -> None:
         """Let time pass for both cores (``run`` calls this every ``tick_s``)."""
         now = self.clock()
-        self._agent(agent_core.Tick(now))
-        self._coordinator(coord_core.Tick(now))
+        self._both(Tick(now))
 
     def stop(self) -> None:
         """Ask :meth:`run` to return."""

@@ -38,6 +38,7 @@ from coordinator.graph import MonitoringEdge, MonitoringMultigraph, Vertex
 from coordinator.risk import RiskPolicy
 from protocol import keys
 from protocol.commands import LogLine, Publish, elected_coordinator
+from protocol.events import CoordinatorsChanged, RobotsChanged, Tick
 from protocol.messages import (
     ControlGraphMessage,
     Edges,
@@ -75,33 +76,10 @@ class CoordinatorConfig:
 
 
 @dataclass(frozen=True)
-class Tick:
-    """Time passes."""
-
-    now: float
-
-
-@dataclass(frozen=True)
 class EdgesReceived:
     """A robot's edges message."""
 
     message: Edges
-    now: float
-
-
-@dataclass(frozen=True)
-class RobotsChanged:
-    """Live robots (liveliness)."""
-
-    live: frozenset[str]
-    now: float
-
-
-@dataclass(frozen=True)
-class CoordinatorsChanged:
-    """Live coordinator candidates (liveliness)."""
-
-    live: frozenset[str]
     now: float
 
 
