@@ -167,3 +167,14 @@ def test_welch_one_tailed_matches_scipy_and_its_direction() -> None:
     from scipy.stats import ttest_ind
 
     assert p == pytest.approx(ttest_ind(small, large, equal_var=False, alternative="less").pvalue)
+
+
+def test_world_occlusion_hides_robots_behind_others() -> None:
+    from coordinator.teamfile import parse_team
+
+    robots = [{"id": str(k), "pose": [float(k), 0.0, 0.0], "type": "type1"} for k in (1, 2, 3)]
+    open_team = World(parse_team({"robots": robots}))
+    blocked = World(parse_team({"robots": robots, "occlusion_radius_m": 0.2}))
+    assert "3" in {d.target for d in open_team.detections("1", 0.0).detections}
+    seen = {d.target for d in blocked.detections("1", 0.0).detections}
+    assert seen == {"2"}
