@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal, TypeAlias
+from typing import Any, ClassVar, Literal, TypeAlias, TypeVar
 
 import msgpack
 
@@ -53,6 +53,7 @@ MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 
 Vector: TypeAlias = tuple[float, ...]
 Matrix: TypeAlias = tuple[tuple[float, ...], ...]
+_M = TypeVar("_M")
 PoseState = Literal["aligned", "waiting", "stale"]
 TargetKind = Literal["robot", "landmark"]
 POSE_STATES: tuple[str, ...] = ("aligned", "waiting", "stale")
@@ -167,6 +168,14 @@ def _field(body: Mapping[str, Any], name: str, kind: str, remote: bool) -> Any:
     return body[name]
 
 
+def _construct(cls: type[_M], **fields: Any) -> _M:
+    """Build a frozen message from already validated fields (no second validation pass)."""
+    obj = object.__new__(cls)
+    for name, value in fields.items():
+        object.__setattr__(obj, name, value)
+    return obj
+
+
 def _dists_out(dists: Mapping[str, Distribution]) -> dict[str, Any]:
     return {name: d.to_dict() for name, d in sorted(dists.items())}
 
@@ -275,16 +284,14 @@ class Detections(Message):
             Detection.from_wire(item, f"{k}.detections[{n}]", remote)
             for n, item in enumerate(items)
         )
-        obj = object.__new__(cls)
-        for name, value in (
-            ("robot", _identifier(_field(body, "robot", k, remote), f"{k}.robot", remote)),
-            ("stamp", _number(_field(body, "stamp", k, remote), f"{k}.stamp", remote)),
-            ("yaw_rad", _number(_field(body, "yaw_rad", k, remote), f"{k}.yaw_rad", remote)),
-            ("detections", detections),
-            ("yaw_std_rad", yaw_std),
-        ):
-            object.__setattr__(obj, name, value)
-        return obj
+        return _construct(
+            cls,
+            robot=_identifier(_field(body, "robot", k, remote), f"{k}.robot", remote),
+            stamp=_number(_field(body, "stamp", k, remote), f"{k}.stamp", remote),
+            yaw_rad=_number(_field(body, "yaw_rad", k, remote), f"{k}.yaw_rad", remote),
+            detections=detections,
+            yaw_std_rad=yaw_std,
+        )
 
 
 @dataclass(frozen=True)
@@ -365,15 +372,13 @@ class Edges(Message):
             if (edge.target, edge.config) in seen:
                 raise _fail(remote, f"{k}: duplicate edge to {edge.target} ({edge.config})")
             seen.add((edge.target, edge.config))
-        obj = object.__new__(cls)
-        for name, value in (
-            ("robot", robot),
-            ("stamp", _number(_field(body, "stamp", k, remote), f"{k}.stamp", remote)),
-            ("seq", _integer(_field(body, "seq", k, remote), f"{k}.seq", remote)),
-            ("edges", edges),
-        ):
-            object.__setattr__(obj, name, value)
-        return obj
+        return _construct(
+            cls,
+            robot=robot,
+            stamp=_number(_field(body, "stamp", k, remote), f"{k}.stamp", remote),
+            seq=_integer(_field(body, "seq", k, remote), f"{k}.seq", remote),
+            edges=edges,
+        )
 
 
 @dataclass(frozen=True)
@@ -430,20 +435,18 @@ class Pose(Message):
         epoch = _integer(_field(body, "epoch", k, remote), f"{k}.epoch", remote)
         if hops < 0 or epoch < 0:
             raise _fail(remote, f"{k}: hops and epoch must be >= 0")
-        obj = object.__new__(cls)
-        for name, value in (
-            ("robot", _identifier(_field(body, "robot", k, remote), f"{k}.robot", remote)),
-            ("frame", frame),
-            ("epoch", epoch),
-            ("parent", _optional_id(body.get("parent"), f"{k}.parent", remote)),
-            ("position", position),
-            ("covariance", covariance),
-            ("hops", hops),
-            ("state", state),
-            ("stamp", _number(_field(body, "stamp", k, remote), f"{k}.stamp", remote)),
-        ):
-            object.__setattr__(obj, name, value)
-        return obj
+        return _construct(
+            cls,
+            robot=_identifier(_field(body, "robot", k, remote), f"{k}.robot", remote),
+            frame=frame,
+            epoch=epoch,
+            parent=_optional_id(body.get("parent"), f"{k}.parent", remote),
+            position=position,
+            covariance=covariance,
+            hops=hops,
+            state=state,
+            stamp=_number(_field(body, "stamp", k, remote), f"{k}.stamp", remote),
+        )
 
 
 @dataclass(frozen=True)
@@ -541,25 +544,22 @@ class ControlGraphMessage(Message):
         anchor = _identifier(_field(body, "anchor", k, remote), f"{k}.anchor", remote)
         if not frames or frames[0].anchor != anchor:
             raise _fail(remote, f"{k}: frames[0] must be the primary frame of anchor {anchor}")
-        obj = object.__new__(cls)
-        for name, value in (
-            ("epoch", epoch),
-            (
-                "coordinator",
-                _identifier(_field(body, "coordinator", k, remote), f"{k}.coordinator", remote),
+        return _construct(
+            cls,
+            epoch=epoch,
+            coordinator=_identifier(
+                _field(body, "coordinator", k, remote), f"{k}.coordinator", remote
             ),
-            ("anchor", anchor),
-            ("parents", parents),
-            ("frames", tuple(frames)),
-            ("members", members),
-            ("objective", _text(_field(body, "objective", k, remote), f"{k}.objective", remote)),
-            ("criterion", _text(_field(body, "criterion", k, remote), f"{k}.criterion", remote)),
-            ("policy", _text(_field(body, "policy", k, remote), f"{k}.policy", remote)),
-            ("stamp", _number(_field(body, "stamp", k, remote), f"{k}.stamp", remote)),
-            ("strategy", _text(body.get("strategy", "optimal"), f"{k}.strategy", remote)),
-        ):
-            object.__setattr__(obj, name, value)
-        return obj
+            anchor=anchor,
+            parents=parents,
+            frames=tuple(frames),
+            members=members,
+            objective=_text(_field(body, "objective", k, remote), f"{k}.objective", remote),
+            criterion=_text(_field(body, "criterion", k, remote), f"{k}.criterion", remote),
+            policy=_text(_field(body, "policy", k, remote), f"{k}.policy", remote),
+            stamp=_number(_field(body, "stamp", k, remote), f"{k}.stamp", remote),
+            strategy=_text(body.get("strategy", "optimal"), f"{k}.strategy", remote),
+        )
 
     def frame_of(self, robot: str) -> FrameInfo | None:
         """The frame a robot belongs to, if any."""

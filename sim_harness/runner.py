@@ -32,7 +32,7 @@ import numpy as np
 
 from ctrlgraph.observer import TeamObserver
 from protocol import keys
-from protocol.messages import ControlGraphMessage, Message, Pose, encode
+from protocol.messages import Message, Pose, encode
 from protocol.zenoh_transport import ZenohOptions, open_transport
 from sim_harness.evaluation import ErrorLog
 from sim_harness.scenarios import Scenario
@@ -125,8 +125,6 @@ async def run_trial(
     def on_message(key: str, message: Message) -> None:
         if isinstance(message, Pose):
             latest[message.robot] = message
-        elif isinstance(message, ControlGraphMessage) and recorder is not None:
-            pass
         if recorder is not None:
             recorder.on_message(key, message, stamp=time_offset + clock["sim"])
 
@@ -154,7 +152,6 @@ async def run_trial(
     last_sampled: dict[str, float] = {}
     wall_started = time.perf_counter()
     try:
-        formed_at: float | None = None
         stable_since = time.perf_counter()
         last_epoch = -1
         next_wall = time.perf_counter()
@@ -193,8 +190,7 @@ async def run_trial(
                     measure_started = now_wall
                     cpu_before = [_cpu_seconds(a.pid) for a in agents]
                     clock["start"] = sim
-                    formed_at = waited if formed else None
-                    result.formed_after_s = formed_at
+                    result.formed_after_s = waited if formed else None
                     if recorder is not None:
                         recorder.event(
                             time_offset + sim,
