@@ -109,15 +109,16 @@ def _agent(args: argparse.Namespace) -> int:
         transport = await open_transport(options_from_args(args))
         node = Node(transport, team=args.team, agent=agent, coordinator=coordinator)
         if args.rerun is not None:
-            _record_node(node, args.rerun, f"{args.team}-{args.id}")
+            # One recording id per team: agents logging to one viewer share one recording.
+            _record_node(node, args.rerun, args.team)
         await _serve(node)
 
     asyncio.run(main())
     return 0
 
 
-def _record_node(node: Any, target: str, recording_id: str) -> None:
-    """Log what an agent publishes and the graphs it accepts (``--rerun``)."""
+def _record_node(node: Any, target: str, recording_id: str) -> Any:
+    """Log what an agent publishes and the graphs it accepts (``--rerun``); the recorder."""
     from ctrlgraph.viz import TeamRecorder, open_recording
     from protocol.messages import RemoteProtocolError, decode
 
@@ -129,6 +130,7 @@ def _record_node(node: Any, target: str, recording_id: str) -> None:
 
     node.add_publish_hook(published)
     node.add_listener(lambda key, message: recorder.on_message(key, message))
+    return recorder
 
 
 def _rerun_flag(parser: argparse.ArgumentParser) -> None:

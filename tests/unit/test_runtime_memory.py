@@ -250,3 +250,19 @@ async def test_the_perception_clock_need_not_match_the_agents_clock(example) -> 
     assert set(err) == set(team.nodes)
     pose = team.nodes["6"].agent.pose_message(team.clock.now)
     assert pose.stamp == pytest.approx(team.clock.now - 1000.0, abs=0.2)  # the perception's time
+
+
+async def test_an_agent_asked_to_log_to_rerun_records_its_estimates(example, tmp_path) -> None:
+    from ctrlgraph.runtime_cli import _record_node
+    from tests.system.test_watch_rerun import entity_paths
+
+    team = MemoryTeam(example.team("line3"))
+    await team.start()
+    path = tmp_path / "agent3.rrd"
+    recorder = _record_node(team.nodes["3"], str(path), team.name)
+    await team.run(1.5)
+    recorder.rec.flush()
+    recorder.rec.disconnect()
+    paths = entity_paths(path)
+    assert {"/world/estimate/3", "/world/estimate/3/covariance", "/metrics/3/sigma_m"} <= paths
+    assert {"/team/control_graph", "/events"} <= paths  # the graphs it accepted
