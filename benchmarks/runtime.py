@@ -22,10 +22,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
-import signal
-import socket
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -36,14 +33,9 @@ from protocol import keys
 from protocol.distributions import Constant, Normal
 from protocol.messages import Detection, Detections, encode
 from protocol.zenoh_transport import ZenohOptions, open_transport
+from sim_harness.processes import free_port, spawn
 
 TARGET_A_MS, TARGET_B_MS, TARGET_CPU = 100.0, 300.0, 0.05
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 class ChainWorld:
@@ -104,7 +96,7 @@ def _percentile(values: list[float], q: float) -> float:
 async def _run(args: argparse.Namespace) -> int:
     team = f"bench{os.getpid()}"
     world = ChainWorld(args.agents)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     transport = await open_transport(ZenohOptions(listen=(endpoint,), multicast_scouting=False))
     arrivals: dict[tuple[str, int], float] = {}
     graphs: dict[int, tuple[float, object]] = {}
@@ -137,7 +129,7 @@ async def _run(args: argparse.Namespace) -> int:
             "--log-level",
             "warning",
         ]
-        agents.append(subprocess.Popen(command, stdin=subprocess.DEVNULL))
+        agents.append(spawn(command))
     period = 1.0 / args.rate
     stop = asyncio.Event()
     change_stamp: list[float] = []
@@ -222,13 +214,7 @@ async def _run(args: argparse.Namespace) -> int:
     finally:
         stop.set()
         await player
-        for process in agents:
-            process.send_signal(signal.SIGTERM)
-        for process in agents:
-            try:
-                process.wait(10)
-            except subprocess.TimeoutExpired:
-                process.kill()
+        stop(agents)
         observer.close()
         await transport.close()
     print()

@@ -5,10 +5,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import ctypes
 import logging
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -161,29 +159,9 @@ def _coordinator(args: argparse.Namespace) -> int:
     return 0
 
 
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec (Linux)
-    with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
-def _spawn(command: list[str], *, quiet: bool) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(
-        command,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL if quiet else None,
-        stderr=None,
-        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
-    )
-
-
 def _up(args: argparse.Namespace) -> int:
     from coordinator.teamfile import TeamFileError, load_team_file
+    from sim_harness.processes import free_port, spawn
 
     _logging(args.log_level)
     try:
@@ -192,7 +170,7 @@ def _up(args: argparse.Namespace) -> int:
         print(f"ctrlgraph up: error: {err}", file=sys.stderr)
         return 2
     name = args.team or team.name
-    seed_endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    seed_endpoint = f"tcp/127.0.0.1:{free_port()}"
     connect = [seed_endpoint, *args.connect]
     zenoh_args = ["--listen", "tcp/127.0.0.1:0", "--lease-ms", str(args.lease_ms)]
     for endpoint in connect:
@@ -229,13 +207,13 @@ def _up(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
         try:
-            children.append(("world", _spawn(world_cmd, quiet=False)))
+            children.append(("world", spawn(world_cmd)))
             for robot in team.graph.robots:
                 command = [python, "-m", "ctrlgraph", "agent", "--team", name, "--id", robot.id]
                 if robot.robot_type in (None, "type1", "type2", "type3", "kinect"):
                     command += ["--robot-type", robot.robot_type] if robot.robot_type else []
                 command += ["--dims", str(dims), *strategy, *zenoh_args, *log_level]
-                children.append((robot.id, _spawn(command, quiet=False)))
+                children.append((robot.id, spawn(command)))
             report(
                 f"team {name}: started {len(children) - 1} agents and a world "
                 f"(seed endpoint {seed_endpoint}); Ctrl-C stops everything"
@@ -254,29 +232,14 @@ def _up(args: argparse.Namespace) -> int:
             if args.summary and observer.view.graph is not None:
                 print(observer.view.table(), flush=True)
         finally:
+            from sim_harness.processes import stop as stop_processes
+
             observer.close()
-            _stop_children(children)
+            stop_processes([child for _, child in children], grace_s=5.0)
             await transport.close()
         return 0
 
     return asyncio.run(main())
-
-
-def _stop_children(
-    children: list[tuple[str, subprocess.Popen[bytes]]], grace_s: float = 5.0
-) -> None:
-    for _, child in children:
-        if child.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                child.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + grace_s
-    for _, child in children:
-        remaining = max(0.1, deadline - time.monotonic())
-        try:
-            child.wait(remaining)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait()
 
 
 def _watch(args: argparse.Namespace) -> int:

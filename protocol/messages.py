@@ -189,6 +189,10 @@ class Message:
 
     kind: ClassVar[str] = ""
 
+    def __post_init__(self) -> None:
+        # Building a message validates it exactly as a received one (LocalProtocolError).
+        type(self).from_body(self.body(), remote=False)
+
     def body(self) -> dict[str, Any]:
         """The msgpack-ready body map."""
         raise NotImplementedError
@@ -260,9 +264,6 @@ class Detections(Message):
     detections: tuple[Detection, ...] = ()
     yaw_std_rad: float = 0.0
     kind: ClassVar[str] = "detections"
-
-    def __post_init__(self) -> None:
-        Detections.from_body(self.body(), remote=False)
 
     def body(self) -> dict[str, Any]:  # noqa: D102
         return {
@@ -346,9 +347,6 @@ class Edges(Message):
     edges: tuple[EdgeReport, ...] = ()
     kind: ClassVar[str] = "edges"
 
-    def __post_init__(self) -> None:
-        Edges.from_body(self.body(), remote=False)
-
     def body(self) -> dict[str, Any]:  # noqa: D102
         return {
             "robot": self.robot,
@@ -395,9 +393,6 @@ class Pose(Message):
     state: PoseState
     stamp: float
     kind: ClassVar[str] = "pose"
-
-    def __post_init__(self) -> None:
-        Pose.from_body(self.body(), remote=False)
 
     def body(self) -> dict[str, Any]:  # noqa: D102
         return {
@@ -481,9 +476,6 @@ class ControlGraphMessage(Message):
     stamp: float
     strategy: str = "optimal"
     kind: ClassVar[str] = "control_graph"
-
-    def __post_init__(self) -> None:
-        ControlGraphMessage.from_body(self.body(), remote=False)
 
     def body(self) -> dict[str, Any]:  # noqa: D102
         return {

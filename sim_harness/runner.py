@@ -15,11 +15,8 @@ start then, for ``duration_s`` simulated seconds.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import os
-import signal
-import socket
 import subprocess
 import sys
 import time
@@ -35,6 +32,7 @@ from protocol import keys
 from protocol.messages import Message, Pose, encode
 from protocol.zenoh_transport import ZenohOptions, open_transport
 from sim_harness.evaluation import ErrorLog
+from sim_harness.processes import free_port, spawn, stop
 from sim_harness.scenarios import Scenario
 from sim_harness.world import World
 
@@ -84,19 +82,6 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def _die_with_parent() -> None:
-    with contextlib.suppress(Exception):
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
-
-
 async def run_trial(
     scenario: Scenario,
     strategy: str,
@@ -111,7 +96,7 @@ async def run_trial(
     """Run one trial of ``scenario`` under ``strategy`` (``min-id`` or ``optimal``)."""
     team = f"sim{os.getpid()}x{seed % 100000}{strategy.replace('-', '')}"
     world = World(scenario.team, seed=seed, motion=scenario.motion, dims=scenario.dims)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     mode = "router" if options.topology == "router" else "peer"
     transport = await open_transport(
         ZenohOptions(
@@ -140,13 +125,7 @@ async def run_trial(
         else:
             command += ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0"]
         command += ["--lease-ms", str(options.lease_ms), "--log-level", options.agent_log_level]
-        agents.append(
-            subprocess.Popen(
-                command,
-                stdin=subprocess.DEVNULL,
-                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
-            )
-        )
+        agents.append(spawn(command))
     step = 1.0 / options.rate_hz
     robots = world.robots
     last_sampled: dict[str, float] = {}
@@ -236,15 +215,7 @@ async def run_trial(
             if any(a.poll() is not None for a in agents) and not measuring:
                 raise RuntimeError("an agent process exited during start-up")
     finally:
-        for agent in agents:
-            if agent.poll() is None:
-                agent.send_signal(signal.SIGTERM)
-        for agent in agents:
-            try:
-                agent.wait(10)
-            except subprocess.TimeoutExpired:
-                agent.kill()
-                agent.wait()
+        stop(agents)
         observer.close()
         await transport.close()
     return result
