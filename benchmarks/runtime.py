@@ -34,6 +34,7 @@ from protocol.distributions import Constant, Normal
 from protocol.messages import Detection, Detections, encode
 from protocol.zenoh_transport import ZenohOptions, open_transport
 from sim_harness.processes import free_port, spawn
+from sim_harness.processes import stop as stop_processes
 
 TARGET_A_MS, TARGET_B_MS, TARGET_CPU = 100.0, 300.0, 0.05
 
@@ -214,7 +215,7 @@ async def _run(args: argparse.Namespace) -> int:
     finally:
         stop.set()
         await player
-        stop(agents)
+        stop_processes(agents)
         observer.close()
         await transport.close()
     print()
