@@ -42,6 +42,14 @@ __all__ = ["UpPlan", "add_commands", "agent_sensors", "plan_up", "run_async"]
 log = logging.getLogger("ctrlgraph")
 
 
+def id_list(text: str) -> tuple[str, ...]:
+    """``1,2,3`` -> ``("1", "2", "3")``: robot ids, each a valid key chunk (argparse type)."""
+    ids = tuple(part.strip() for part in text.split(","))
+    if not ids or any(not part for part in ids):
+        raise argparse.ArgumentTypeError(f"expected comma-separated robot ids, got {text!r}")
+    return tuple(identifier(part) for part in ids)
+
+
 def _logging(level: str) -> None:
     logging.basicConfig(
         level=getattr(logging, level.upper(), logging.INFO),
@@ -177,7 +185,7 @@ def plan_up(args: argparse.Namespace, team: Team, *, seed_endpoint: str) -> UpPl
 
     name = args.team or team.name
     children = ZenohOptions(
-        listen=("tcp/127.0.0.1:0",),
+        listen=(args.listen,),
         connect=(seed_endpoint, *args.connect),
         lease_ms=args.lease_ms,
     )
@@ -192,9 +200,13 @@ def plan_up(args: argparse.Namespace, team: Team, *, seed_endpoint: str) -> UpPl
         zenoh=children,
         log_level=args.agent_log_level,
     )
-    commands: list[tuple[str, tuple[str, ...]]] = [("world", tuple(world))]
+    commands: list[tuple[str, tuple[str, ...]]] = [] if args.no_world else [("world", tuple(world))]
+    if args.world_only:
+        return UpPlan(name, seed_endpoint, observer, tuple(commands))
     dims = 3 if any(v.pose is not None and v.pose.z_m != 0 for v in team.graph.vertices) else 2
     for robot in team.graph.robots:
+        if args.robots is not None and robot.id not in args.robots:
+            continue
         kind = team.robot_types.get(robot.robot_type) if robot.robot_type else None
         own_type = kind is not None and DEFAULT_ROBOT_TYPES.get(kind.name) != kind
         build = agent_command
@@ -236,8 +248,26 @@ def _up(args: argparse.Namespace) -> int:
         missing = missing_extra(load=False)
         if missing is not None:
             return _fail("up", missing)
-    plan = plan_up(args, team, seed_endpoint=f"tcp/127.0.0.1:{free_port()}")
+    problem = _selection_problem(args, team)
+    if problem is not None:
+        return _fail("up", problem)
+    plan = plan_up(args, team, seed_endpoint=args.seed_endpoint or f"tcp/127.0.0.1:{free_port()}")
     return run_async("up", lambda: _run_up(args, plan))
+
+
+def _selection_problem(args: argparse.Namespace, team: Team) -> str | None:
+    """What is wrong with ``--robots`` / ``--no-world`` / ``--world-only``, if anything."""
+    if args.world_only and (args.robots is not None or args.ros2):
+        return "--world-only runs no agent: it cannot be combined with --robots or --ros2"
+    if args.robots is not None:
+        known = {robot.id for robot in team.graph.robots}
+        unknown = sorted(set(args.robots) - known)
+        if unknown:
+            return (
+                f"--robots: {', '.join(unknown)} {'is' if len(unknown) == 1 else 'are'} "
+                f"not a robot of {args.team_file} (its robots: {', '.join(sorted(known))})"
+            )
+    return None
 
 
 async def _run_up(args: argparse.Namespace, plan: UpPlan) -> int:
@@ -280,8 +310,10 @@ async def _run_up(args: argparse.Namespace, plan: UpPlan) -> int:
     try:
         for label, command in plan.commands:
             children[label] = spawn(command)
+        agents = sum(1 for label in children if label not in ("world", "ros2"))
+        world = " and a world" if "world" in children else " (no world)"
         report(
-            f"team {plan.team}: started {len(children) - 1} agents and a world "
+            f"team {plan.team}: started {agents} agents{world} "
             f"(seed endpoint {plan.seed_endpoint}); Ctrl-C stops everything"
         )
         with stop_on_signals(asyncio.Event()) as stop:
@@ -394,7 +426,46 @@ def add_commands(commands: Any) -> None:
     )
     up.add_argument("team_file", metavar="TEAM_FILE")
     up.add_argument("--team", default=None, type=identifier, help="override the file's team name")
-    up.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT")
+    up.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="also connect every process to this endpoint (another up, a router, a robot)",
+    )
+    up.add_argument(
+        "--listen",
+        default="tcp/127.0.0.1:0",
+        metavar="ENDPOINT",
+        help="where each started process listens (default: tcp/127.0.0.1:0, a free port); "
+        "use an address other hosts reach when part of the team runs elsewhere",
+    )
+    up.add_argument(
+        "--seed-endpoint",
+        default=None,
+        metavar="ENDPOINT",
+        help="where this up's own observer listens and every process connects "
+        "(default: a free loopback port)",
+    )
+    up.add_argument(
+        "--robots",
+        type=id_list,
+        default=None,
+        metavar="ID,ID,...",
+        help="start only these robots' agents (default: every robot of the team file)",
+    )
+    placement = up.add_mutually_exclusive_group()
+    placement.add_argument(
+        "--no-world",
+        action="store_true",
+        help="start no simulated perception (another up --world-only or real robots provide it)",
+    )
+    placement.add_argument(
+        "--world-only",
+        action="store_true",
+        help="run only the simulated perception for the whole team file, no agent",
+    )
     up.add_argument("--lease-ms", type=positive_int, default=DEFAULT_LEASE_MS)
     up.add_argument("--seed", type=int, default=0)
     up.add_argument("--rate", type=positive_float, default=10.0, help="detections per second")

@@ -175,3 +175,33 @@ async def test_up_stops_and_fails_when_its_world_fails(capsys: pytest.CaptureFix
     assert err.strip().splitlines() == [
         "ctrlgraph up: error: the world process exited with status 3; stopping the team"
     ]
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (("--robots", "1,9"), ("--robots: 9 is not a robot of", "its robots: 1, 2, 3")),
+        (("--world-only", "--robots", "1"), ("--world-only runs no agent",)),
+    ],
+)
+def test_up_placement_mistakes(argv: tuple[str, ...], expected: tuple[str, ...]) -> None:
+    line3 = str(ROOT / "coordinator" / "examples" / "line3.json")
+    assert_one_clear_line(ctrlgraph("up", line3, *argv), "ctrlgraph up: error:", *expected)
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (("--robots", "1,,2"), "expected comma-separated robot ids"),
+        (("--robots", "a/b"), "not a valid Zenoh key chunk"),
+        (("--world-only", "--no-world"), "not allowed with argument --world-only"),
+    ],
+)
+def test_up_placement_usage_errors(argv: tuple[str, ...], expected: str) -> None:
+    line3 = str(ROOT / "coordinator" / "examples" / "line3.json")
+    result = ctrlgraph("up", line3, *argv)
+    assert result.returncode == 2, result
+    assert "Traceback" not in result.stderr
+    last = result.stderr.strip().splitlines()[-1]  # argparse: the usage, then the one error line
+    assert last.startswith("ctrlgraph up: error: argument"), last
+    assert expected in last, last

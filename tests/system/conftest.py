@@ -98,13 +98,13 @@ class UpRun:
 async def up(tmp_path: Path) -> AsyncIterator:
     runs: list[UpRun] = []
 
-    async def start(team_file: Path, *extra: str) -> UpRun:
-        team = f"sys{uuid.uuid4().hex[:8]}"
+    async def start(team_file: Path, *extra: str, team: str | None = None) -> UpRun:
+        team = team or f"sys{uuid.uuid4().hex[:8]}"
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         transport = await open_transport(ZenohOptions(listen=(endpoint,), multicast_scouting=False))
         observer = TeamObserver(transport, team)
         observer.start()
-        log_path = tmp_path / f"{team}.log"
+        log_path = tmp_path / f"{team}-{len(runs)}.log"
         with log_path.open("wb") as log:
             process = subprocess.Popen(
                 [

@@ -160,6 +160,25 @@ async def test_malformed_traffic_does_not_disturb_the_team(up, example) -> None:
     assert "dropped a malformed message" in run.log()
 
 
+async def test_a_team_split_over_three_ups_aligns_as_one(up, example) -> None:
+    """``--world-only`` here, ``--robots ... --no-world`` there: one team, one frame."""
+    path = example.path("zigzag6")
+    world = await up(path, "--world-only")
+    first = await up(
+        path, "--robots", "1,2,3", "--no-world", "-e", world.transport_endpoint, team=world.team
+    )
+    second = await up(
+        path, "--robots", "4,5,6", "--no-world", "-e", world.transport_endpoint, team=world.team
+    )
+    await world.wait(lambda view: complete(view, 6), 60.0, "one graph with all six robots")
+    await world.wait(lambda view: all_aligned(view, 6), 60.0, "all six aligned")
+    assert "started 0 agents and a world" in world.log()
+    assert "started 3 agents (no world)" in first.log()
+    assert "started 3 agents (no world)" in second.log()
+    agents = [argv for argv in processes_with(world.team).values() if "agent" in argv]
+    assert sorted(argv[argv.index("--id") + 1] for argv in agents) == [str(i) for i in range(1, 7)]
+
+
 async def test_ctrl_c_to_the_process_group_stops_every_process(up, example) -> None:
     run = await up(example.path("center4"))
     await run.wait(lambda v: complete(v, 4), what="a complete graph")
