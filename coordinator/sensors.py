@@ -38,6 +38,9 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from coordinator.graph import MonitoringEdge, Vertex, WorldPose
 from protocol.distributions import Constant, Distribution, Normal, Uniform
 
@@ -48,6 +51,7 @@ __all__ = [
     "SensorModel",
     "bounded_lidar",
     "derive_edges",
+    "detection_covariance",
     "occluded",
 ]
 
@@ -127,6 +131,14 @@ class SensorModel:
             return -self.range_error_mean_m(distance_m)
         return 0.0
 
+    @property
+    def knows_bias(self) -> bool:
+        """Whether the model has a systematic range error (:meth:`range_bias_m` not zero).
+
+        An agent can then remove it from each reading (``agent.fusion.correct_detection``).
+        """
+        return self.range_curve in ("kinect", "camera")
+
     def range_noise_std_m(self, distance_m: float) -> float:
         """Standard deviation of the random part of a range reading (``b / sqrt 3`` for a lidar)."""
         bound = self.range_error_bound_m(distance_m)
@@ -180,6 +192,28 @@ class SensorModel:
             abs(bearing) <= 0.5 * self.fov_rad + 1e-12
             and abs(elevation) <= 0.5 * self.vertical_fov_rad + 1e-12
         )
+
+
+def detection_covariance(
+    offset: Sequence[float] | npt.NDArray[np.float64],
+    range_std_m: float,
+    lateral_std_rad: float,
+) -> npt.NDArray[np.float64]:
+    """The covariance a perception stack attaches to one reading of ``offset`` (body frame).
+
+    ``range_std_m`` along the line of sight and ``distance * lateral_std_rad`` across it (both
+    standard deviations; scale them by :meth:`SensorModel.view_angle_factor` first), plus
+    ``1e-10`` m^2 on the diagonal so that it is never exactly singular. The simulator's readings
+    (``sim_harness.world``) carry it, and offline bounds (:mod:`coordinator.crlb`) use it.
+    """
+    true = np.asarray(offset, dtype=np.float64)
+    dims = len(true)
+    distance = float(np.linalg.norm(true))
+    direction = true / distance if distance > 0 else np.eye(dims)[0]
+    projector = np.eye(dims) - np.outer(direction, direction)
+    lateral_std = distance * lateral_std_rad
+    covariance = range_std_m**2 * np.outer(direction, direction) + lateral_std**2 * projector
+    return np.asarray(covariance + np.eye(dims) * 1e-10, dtype=np.float64)
 
 
 def _wrap(angle: float) -> float:

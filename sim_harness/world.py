@@ -37,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from coordinator.graph import MonitoringEdge, WorldPose
-from coordinator.sensors import SENSORS, SensorModel, occluded
+from coordinator.sensors import SENSORS, SensorModel, detection_covariance, occluded
 from coordinator.teamfile import Team
 from protocol.messages import Detection, Detections
 from sim_harness.motion import ScenarioMotion
@@ -198,8 +198,7 @@ def _noisy(
     projector = np.eye(dims) - np.outer(direction, direction)
     lateral = projector @ rng.normal(0.0, lateral_std, dims) if dims > 1 else np.zeros(1)
     position = direction * reading + lateral
-    covariance = range_std**2 * np.outer(direction, direction) + lateral_std**2 * projector
-    covariance += np.eye(dims) * 1e-10  # never exactly singular
+    covariance = detection_covariance(true, range_std, lateral_std_rad)
     return position, covariance
 
 

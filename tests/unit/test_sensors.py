@@ -137,3 +137,55 @@ def test_occlusion_blocks_the_line_of_sight() -> None:
     hidden = {(e.source, e.target) for e in derive_edges(robots, occlusion_radius_m=0.2)}
     assert ("1", "3") in seen and ("1", "3") not in hidden
     assert ("1", "2") in hidden
+
+
+def test_detection_covariance_is_range_along_the_line_of_sight_and_bearing_across() -> None:
+    from coordinator.sensors import detection_covariance
+
+    offset = np.array([3.0, 4.0])  # 5 m away, direction (0.6, 0.8)
+    cov = detection_covariance(offset, 0.02, 0.01)
+    direction, across = np.array([0.6, 0.8]), np.array([-0.8, 0.6])
+    assert direction @ cov @ direction == pytest.approx(0.02**2 + 1e-10, rel=1e-9)
+    assert across @ cov @ across == pytest.approx((5 * 0.01) ** 2 + 1e-10, rel=1e-9)
+    assert direction @ cov @ across == pytest.approx(0.0, abs=1e-15)
+    assert np.allclose(cov, cov.T, atol=0.0)
+    # 3D: the lateral noise spans the plane across the line of sight; 1D: only the range.
+    cov3 = detection_covariance(np.array([0.0, 0.0, 2.0]), 0.01, 0.1)
+    assert np.diag(cov3) == pytest.approx([0.04 + 1e-10, 0.04 + 1e-10, 1e-4 + 1e-10])
+    assert detection_covariance(np.array([-2.0]), 0.05, 0.3)[0, 0] == pytest.approx(0.0025 + 1e-10)
+    # Never singular, even at a zero offset or with zero noise.
+    assert np.linalg.eigvalsh(detection_covariance(np.zeros(2), 0.0, 0.0)).min() > 0
+
+
+@pytest.mark.parametrize("name", sorted(SENSORS))
+def test_the_simulators_detections_carry_the_public_detection_covariance(name: str) -> None:
+    from coordinator.sensors import detection_covariance
+    from sim_harness.world import body_offset
+
+    team = parse_team(
+        {
+            "robots": [
+                {"id": "1", "pose": [0.0, 0.0, 0.3], "type": "probe"},
+                {"id": "2", "pose": [1.0, 0.4, 2.0], "type": "ugv"},
+            ],
+            "robot_types": {"probe": [name]},
+        }
+    )
+    world = World(team, seed=1)
+    model = SENSORS[name]
+    (detection,) = world.detections("1", 0.0).detections
+    me, other = world.poses["1"], world.poses["2"]
+    true = body_offset(me, other, world.dims)
+    factor = model.view_angle_factor(me, other)
+    distance = float(np.linalg.norm(true))
+    expected = detection_covariance(
+        true, model.range_noise_std_m(distance) * factor, model.bearing_std_rad * factor
+    )
+    assert np.array(detection.covariance) == pytest.approx(expected, rel=1e-12, abs=1e-18)
+
+
+def test_models_that_know_their_bias_say_so() -> None:
+    for name, model in SENSORS.items():
+        biased = any(model.range_bias_m(d) != 0.0 for d in (0.5, 0.85, 1.2, 2.0))
+        assert model.knows_bias == biased, name
+    assert SENSORS["kinect_rgbd"].knows_bias and not SENSORS["hokuyo_urg04lx"].knows_bias
