@@ -6,6 +6,16 @@ share north/east axes through their compass, so aligning frames is then a transl
 filtered with a constant-velocity model, so formations moving together keep a constant offset and
 overtaking robots a moving one. The filter's covariance -- not a constant -- is what the agent
 publishes, plus the rotation uncertainty of the compass.
+
+Innovation gating (issue 10, robust to real perception): :meth:`NeighbourTrack.update` can test
+each detection before it is fused. With the prediction ``x`` (covariance ``P``) and the
+detection ``z`` (covariance ``R``), the innovation ``nu = z - H x`` has covariance
+``S = H P H^T + R``; when the detection is right, ``nu^T S^-1 nu`` is chi-square with ``d``
+degrees of freedom. A detection beyond :func:`chi_square_gate` of the gate's probability is
+rejected -- the track keeps its prediction and counts it (:attr:`NeighbourTrack.rejected`,
+:attr:`NeighbourTrack.rejected_run`) -- so a gross marker-detection failure does not pull the
+track. A real jump (the target moved, the track was wrong) is rejected too, so the agent
+restarts a track whose detections have been rejected for a while (``agent.core``).
 """
 
 from __future__ import annotations
@@ -14,15 +24,26 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+import scipy.special
 from filterpy.kalman import KalmanFilter
 
-__all__ = ["DEFAULT_ACCEL_STD", "NeighbourTrack", "rotate_to_north"]
+__all__ = ["DEFAULT_ACCEL_STD", "NeighbourTrack", "chi_square_gate", "rotate_to_north"]
 
 FloatArray = npt.NDArray[np.float64]
 
 # Spectral density of the relative acceleration (m/s^2): how fast a neighbour may change course.
 DEFAULT_ACCEL_STD = 0.3
 _INITIAL_VELOCITY_VAR = 1.0
+
+
+def chi_square_gate(probability: float, dof: int) -> float:
+    """The chi-square quantile: a right measurement's statistic stays below it with ``probability``.
+
+    ``chi_square_gate(0.9999, 2)`` is 18.42.
+    """
+    if not 0.0 < probability < 1.0:
+        raise ValueError(f"the gate's probability must be in (0, 1), got {probability}")
+    return float(scipy.special.chdtri(dof, 1.0 - probability))
 
 
 def rotate_to_north(
@@ -67,7 +88,17 @@ def rotate_to_north(
 class NeighbourTrack:
     """Constant-velocity Kalman filter of ``neighbour - me`` in the compass frame."""
 
-    __slots__ = ("_accel_var", "_kf", "dims", "last_update", "updates")
+    __slots__ = (
+        "_accel_var",
+        "_kf",
+        "dims",
+        "last_statistic",
+        "last_update",
+        "rejected",
+        "rejected_run",
+        "rejected_since",
+        "updates",
+    )
 
     def __init__(
         self,
@@ -89,6 +120,10 @@ class NeighbourTrack:
         self._accel_var = accel_std**2
         self.last_update = stamp
         self.updates = 1
+        self.rejected = 0  # detections the gate rejected over the track's life
+        self.rejected_run = 0  # ... since the last accepted one
+        self.rejected_since: float | None = None  # stamp of the first of that run
+        self.last_statistic: float | None = None  # the last gated detection's statistic
 
     def _predict_to(self, stamp: float) -> None:
         dt = max(0.0, stamp - self.last_update)
@@ -104,13 +139,40 @@ class NeighbourTrack:
         self._kf.predict()
         self.last_update = stamp
 
-    def update(self, offset: FloatArray, covariance: FloatArray, stamp: float) -> None:
-        """Fuse one measurement (already in the compass frame)."""
+    def update(
+        self,
+        offset: FloatArray,
+        covariance: FloatArray,
+        stamp: float,
+        *,
+        gate: float | None = None,
+    ) -> bool:
+        """Fuse one measurement (already in the compass frame); ``False`` if it was rejected.
+
+        With ``gate`` (a threshold on ``nu^T S^-1 nu``, e.g. :func:`chi_square_gate`), a
+        detection beyond it is not fused: the track moves to its prediction and counts it. A
+        detection older than the track is ignored (``True``: nothing to reject).
+        """
         if stamp < self.last_update:
-            return  # out of order: older than what we already have
+            return True  # out of order: older than what we already have
         self._predict_to(stamp)
+        if gate is not None:
+            kf = self._kf
+            innovation = offset - (kf.H @ kf.x)[:, 0]
+            s = kf.H @ kf.P @ kf.H.T + covariance
+            statistic = float(innovation @ np.linalg.solve(s, innovation))
+            self.last_statistic = statistic
+            if not statistic <= gate:  # NaN is rejected too
+                self.rejected += 1
+                if self.rejected_run == 0:
+                    self.rejected_since = stamp
+                self.rejected_run += 1
+                return False
         self._kf.update(offset.reshape(-1, 1), R=covariance)
         self.updates += 1
+        self.rejected_run = 0
+        self.rejected_since = None
+        return True
 
     @property
     def offset(self) -> FloatArray:

@@ -184,3 +184,67 @@ def test_in_1d_a_yaw_facing_backwards_flips_the_line(yaw_rad: float, sign: float
     offset, rotated = rotate_to_north(np.array([1.5]), covariance, yaw_rad, 0.1)
     assert offset == pytest.approx([1.5 * sign])
     assert np.array_equal(rotated, covariance) and rotated is not covariance
+
+
+# -- innovation gating --------------------------------------------------------------------------
+
+
+def test_chi_square_gate_is_the_quantile() -> None:
+    from agent.tracking import chi_square_gate
+
+    assert chi_square_gate(0.9999, 1) == pytest.approx(15.137, abs=1e-3)
+    assert chi_square_gate(0.9999, 2) == pytest.approx(-2 * math.log(1e-4), rel=1e-12)
+    assert chi_square_gate(0.95, 3) == pytest.approx(7.815, abs=1e-3)
+    with pytest.raises(ValueError, match="probability"):
+        chi_square_gate(1.0, 2)
+
+
+def test_the_gate_passes_right_detections_at_its_rate() -> None:
+    from agent.tracking import chi_square_gate
+
+    rng = np.random.default_rng(11)
+    truth = np.array([1.0, 2.0])
+    gate = chi_square_gate(0.99, 2)
+    track = NeighbourTrack(truth, MEASUREMENT_COV_M2, 0.0, accel_std=0.3)
+    accepted = 0
+    statistics = []
+    updates = 4000
+    for k in range(1, updates + 1):
+        measured = truth + rng.normal(0.0, MEASUREMENT_STD_M, 2)
+        accepted += track.update(measured, MEASUREMENT_COV_M2, k / RATE_HZ, gate=gate)
+        assert track.last_statistic is not None
+        statistics.append(track.last_statistic)
+    # The statistic of a consistent filter is chi-square(2): mean 2; 1 % beyond the gate.
+    assert np.mean(statistics) == pytest.approx(2.0, rel=0.1)
+    assert 1 - accepted / updates == pytest.approx(0.01, abs=0.006)
+    assert track.rejected == updates - accepted
+
+
+def test_a_gross_detection_is_rejected_and_does_not_move_the_track() -> None:
+    from agent.tracking import chi_square_gate
+
+    rng = np.random.default_rng(5)
+    truth = np.array([1.0, 0.0])
+    gate = chi_square_gate(0.9999, 2)
+    gated = NeighbourTrack(truth, MEASUREMENT_COV_M2, 0.0, accel_std=0.05)
+    plain = NeighbourTrack(truth, MEASUREMENT_COV_M2, 0.0, accel_std=0.05)
+    t = 0.0
+    for _ in range(100):
+        t += 0.1
+        z = truth + rng.normal(0.0, MEASUREMENT_STD_M, 2)
+        gated.update(z, MEASUREMENT_COV_M2, t, gate=gate)
+        plain.update(z, MEASUREMENT_COV_M2, t)
+    before = gated.offset.copy()
+    t += 0.1
+    assert not gated.update(truth + np.array([0.0, 1.5]), MEASUREMENT_COV_M2, t, gate=gate)
+    plain.update(truth + np.array([0.0, 1.5]), MEASUREMENT_COV_M2, t)
+    assert gated.rejected == 1 and gated.rejected_run == 1 and gated.rejected_since == t
+    assert np.linalg.norm(gated.offset - before) < 0.01  # only the prediction step (0.1 s)
+    assert np.linalg.norm(plain.offset - truth) > 0.05  # absorbed without the gate
+    # The next right detection is accepted and ends the run of rejections.
+    t += 0.1
+    assert gated.update(truth, MEASUREMENT_COV_M2, t, gate=gate)
+    assert gated.rejected_run == 0 and gated.rejected_since is None
+    # Without a gate nothing is ever rejected; a NaN statistic is.
+    nan = np.array([math.nan, 0.0])
+    assert not gated.update(nan, MEASUREMENT_COV_M2, t + 0.1, gate=gate)
