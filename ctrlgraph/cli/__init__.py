@@ -2,7 +2,8 @@
 
 - :mod:`ctrlgraph.cli.select` -- ``select``: the control graph of a team file, offline;
 - :mod:`ctrlgraph.cli.team` -- ``agent``, ``coordinator``, ``up``, ``watch``: a live team;
-- :mod:`ctrlgraph.cli.sim` -- ``sim``: the thesis's experiments with a real simulated team.
+- :mod:`ctrlgraph.cli.sim` -- ``sim``: the thesis's experiments with a real simulated team;
+- :mod:`ctrlgraph.cli.secure` -- ``secure``: a team's certificates and Zenoh configs.
 
 Options shared by several commands are defined once, in :mod:`ctrlgraph.runtime.options`.
 Every handler returns an exit status; a careless command line gets one clear line on stderr and
@@ -30,6 +31,7 @@ FAMILIES = {
     "watch": "ctrlgraph.cli.team",
     "sim": "ctrlgraph.cli.sim",
     "ros2": "ctrlgraph.cli.ros2",
+    "secure": "ctrlgraph.cli.secure",
 }
 
 

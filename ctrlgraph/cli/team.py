@@ -184,20 +184,29 @@ def plan_up(args: argparse.Namespace, team: Team, *, seed_endpoint: str) -> UpPl
     from sim_harness.static_world import world_command
 
     name = args.team or team.name
+    listen = args.listen or ("tcp/127.0.0.1:0" if args.secure is None else "tls/127.0.0.1:0")
     children = ZenohOptions(
-        listen=(args.listen,),
+        listen=(listen,),
         connect=(seed_endpoint, *args.connect),
         lease_ms=args.lease_ms,
+        config_file=args.config,
     )
     observer = ZenohOptions(
-        listen=(seed_endpoint,), connect=tuple(args.connect), lease_ms=args.lease_ms
+        listen=(seed_endpoint,),
+        connect=tuple(args.connect),
+        lease_ms=args.lease_ms,
+        config_file=args.config,
     )
+    # --secure: every process on its own principal's config (docs/security.md).
+    principal = _secure_configs(args)
+    if args.secure is not None:
+        observer = principal(observer, _secure_observer(args))
     world = world_command(
         args.team_file,
         team=name,
         seed=args.seed,
         rate_hz=args.rate,
-        zenoh=children,
+        zenoh=principal(children, "world"),
         log_level=args.agent_log_level,
     )
     commands: list[tuple[str, tuple[str, ...]]] = [] if args.no_world else [("world", tuple(world))]
@@ -215,7 +224,7 @@ def plan_up(args: argparse.Namespace, team: Team, *, seed_endpoint: str) -> UpPl
         command = build(
             name,
             robot.id,
-            zenoh=children,
+            zenoh=principal(children, robot.id),
             coordinator=coordinator_config(args, team=name, candidate_id=robot.id),
             robot_type=robot.robot_type,
             sensors=kind.sensors if kind is not None and own_type else None,
@@ -231,6 +240,60 @@ def plan_up(args: argparse.Namespace, team: Team, *, seed_endpoint: str) -> UpPl
         )
         commands.append(("ros2", tuple(mirror)))
     return UpPlan(name, seed_endpoint, observer, tuple(commands))
+
+
+def _secure_configs(args: argparse.Namespace) -> Callable[[ZenohOptions, str], ZenohOptions]:
+    """``(options, principal) -> options`` on that principal's config under ``--secure``."""
+    import dataclasses
+
+    if args.secure is None:
+        return lambda options, _name: options
+    from pathlib import Path
+
+    directory = Path(args.secure)
+    return lambda options, name: dataclasses.replace(
+        options, config_file=str(directory / f"{name}.json5")
+    )
+
+
+def _secure_observer(args: argparse.Namespace) -> str:
+    from pathlib import Path
+
+    from ctrlgraph.runtime.security import load_team
+
+    return load_team(Path(args.secure)).observers[0]
+
+
+def _secure_problem(args: argparse.Namespace, team: Team) -> str | None:
+    """What keeps ``--secure DIR`` from running this team, if anything."""
+    from pathlib import Path
+
+    from ctrlgraph.runtime.security import SecurityError, load_team, missing_principals
+
+    try:
+        secure = load_team(Path(args.secure))
+    except SecurityError as err:
+        return f"--secure {err}"
+    name = args.team or team.name
+    if secure.team != name:
+        return f"--secure {args.secure}: made for team {secure.team!r}, not {name!r}"
+    if args.ros2:
+        return "--secure with --ros2: the ROS 2 mirror has no principal yet"
+    if not secure.observers:
+        return f"--secure {args.secure}: has no observer principal for up's own view"
+    wanted = [] if args.world_only else [r.id for r in team.graph.robots]
+    if args.robots is not None:
+        wanted = [r for r in wanted if r in args.robots]
+    if not args.no_world:
+        wanted.append("world")
+    missing = missing_principals(secure, wanted)
+    if missing:
+        hint = " (secure init without --no-world, or up --no-world)" if "world" in missing else ""
+        return f"--secure {args.secure}: no certificate for {', '.join(missing)}{hint}"
+    for flag, endpoint in [("--listen", args.listen), ("--seed-endpoint", args.seed_endpoint)]:
+        if endpoint is not None and not endpoint.startswith("tls/"):
+            return f"--secure runs over TLS only: {flag} {endpoint} is not a tls/ endpoint"
+    return None
 
 
 def _up(args: argparse.Namespace) -> int:
@@ -249,9 +312,13 @@ def _up(args: argparse.Namespace) -> int:
         if missing is not None:
             return _fail("up", missing)
     problem = _selection_problem(args, team)
+    if problem is None and args.secure is not None:
+        problem = _secure_problem(args, team)
     if problem is not None:
         return _fail("up", problem)
-    plan = plan_up(args, team, seed_endpoint=args.seed_endpoint or f"tcp/127.0.0.1:{free_port()}")
+    protocol = "tls" if args.secure is not None else "tcp"
+    seed = args.seed_endpoint or f"{protocol}/127.0.0.1:{free_port()}"
+    plan = plan_up(args, team, seed_endpoint=seed)
     return run_async("up", lambda: _run_up(args, plan))
 
 
@@ -436,9 +503,10 @@ def add_commands(commands: Any) -> None:
     )
     up.add_argument(
         "--listen",
-        default="tcp/127.0.0.1:0",
+        default=None,
         metavar="ENDPOINT",
-        help="where each started process listens (default: tcp/127.0.0.1:0, a free port); "
+        help="where each started process listens (default: tcp/127.0.0.1:0, a free port; "
+        "tls/127.0.0.1:0 with --secure); "
         "use an address other hosts reach when part of the team runs elsewhere",
     )
     up.add_argument(
@@ -467,6 +535,21 @@ def add_commands(commands: Any) -> None:
         help="run only the simulated perception for the whole team file, no agent",
     )
     up.add_argument("--lease-ms", type=positive_int, default=DEFAULT_LEASE_MS)
+    zenoh_config = up.add_mutually_exclusive_group()
+    zenoh_config.add_argument(
+        "-c",
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="a zenoh JSON5 config for every process (endpoint flags are inserted into it)",
+    )
+    zenoh_config.add_argument(
+        "--secure",
+        default=None,
+        metavar="DIR",
+        help="run every process on its own principal's config from DIR (ctrlgraph secure "
+        "init), over tls/ endpoints",
+    )
     up.add_argument("--seed", type=int, default=0)
     up.add_argument("--rate", type=positive_float, default=10.0, help="detections per second")
     up.add_argument(

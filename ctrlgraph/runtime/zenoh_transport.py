@@ -21,6 +21,15 @@ be bound, or ``--connect`` endpoints none of which is reachable within
 file that sets ``connect/exit_on_failure: false`` keeps zenoh's retry-forever behaviour (robots
 that boot in any order); one that sets ``connect/timeout_ms`` sets the wait.
 
+A ``--config`` file is loaded first and the flags are inserted into it. It never turns
+multicast scouting on by itself: without ``--multicast-scouting``, the file's own
+``scouting/multicast/enabled`` decides if it sets one, else scouting is off whenever endpoints
+are given (flags or the file) and zenoh's default otherwise -- as without a file. Relative
+``transport/link/tls`` paths are resolved against the file's directory (zenoh would use the
+working directory), and a file that allows only ``tls`` (or ``quic``) links but lists no listen
+endpoint listens on ``tls/[::]:0`` instead of zenoh's default ``tcp/[::]:0``, which it would
+refuse.
+
 A queryable's handler is called on a Zenoh thread; it must only read a snapshot (the coordinator
 keeps the encoded current graph in an attribute and returns it).
 """
@@ -167,12 +176,26 @@ class ZenohOptions:
                     f"--config {path}: not a valid zenoh config ({zenoh_text(err)})", status=2
                 ) from None
         try:
+            if self.config_file:
+                _resolve_tls_paths(config, os.path.dirname(os.path.abspath(self.config_file)))
             self._apply(config)
+        except TransportError:
+            raise
         except Exception as err:
             raise TransportError(f"invalid zenoh options: {zenoh_text(err)}", status=2) from None
         return config
 
     def _apply(self, config: Any) -> None:
+        # What the file itself says, before our flags are inserted.
+        file_multicast = _json(config, "scouting/multicast/enabled") if self.config_file else None
+        file_endpoints = False
+        if self.config_file:
+            import zenoh
+
+            default_listen = _json(zenoh.Config(), "listen/endpoints")
+            file_endpoints = bool(_mode_value(_json(config, "connect/endpoints"), self.mode)) or (
+                _json(config, "listen/endpoints") != default_listen
+            )
         config.insert_json5("mode", json.dumps(self.mode))
         if self.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
@@ -188,8 +211,12 @@ class ZenohOptions:
             config.insert_json5("connect/timeout_ms", str(int(self.connect_timeout_s * 1000)))
         if self.listen:
             config.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        else:
+            _default_listener(config, self.mode)
         multicast = self.multicast_scouting
-        if multicast is None and (self.connect or self.listen) and not self.config_file:
+        if multicast is None and isinstance(file_multicast, bool):
+            multicast = file_multicast  # the file says so explicitly
+        if multicast is None and (self.connect or self.listen or file_endpoints):
             multicast = False  # explicit endpoints: do not also join strangers on the LAN
         if multicast is not None:
             config.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
@@ -219,6 +246,59 @@ class ZenohOptions:
                 return None
             return max(float(timeout_ms) / 1000.0, 0.5)
         return self.connect_timeout_s
+
+
+_TLS_PATHS = (
+    "root_ca_certificate",
+    "listen_certificate",
+    "listen_private_key",
+    "connect_certificate",
+    "connect_private_key",
+)
+
+
+def _mode_value(value: Any, mode: str) -> Any:
+    """A config value that may be given per mode (``{peer: ..., router: ...}``)."""
+    return value.get(mode) if isinstance(value, dict) else value
+
+
+def _resolve_tls_paths(config: Any, directory: str) -> None:
+    """Make relative ``transport/link/tls`` paths relative to the config file's directory.
+
+    Zenoh resolves them against the working directory; a path that exists only there is kept.
+    """
+    for name in _TLS_PATHS:
+        path = _json(config, f"transport/link/tls/{name}")
+        if not isinstance(path, str) or not path or os.path.isabs(path):
+            continue
+        beside = os.path.join(directory, path)
+        if os.path.exists(beside) or not os.path.exists(path):
+            config.insert_json5(f"transport/link/tls/{name}", json.dumps(beside))
+
+
+def _default_listener(config: Any, mode: str) -> None:
+    """Listen on an ephemeral port of an allowed protocol when the config restricts them.
+
+    Zenoh's default listener is ``tcp/[::]:0``; a config that allows only, say, ``tls`` links
+    would otherwise fail to open with "Unsupported protocol: tcp".
+    """
+    protocols = _json(config, "transport/link/protocols")
+    if not isinstance(protocols, list) or not protocols or "tcp" in protocols:
+        return
+    listen = _mode_value(_json(config, "listen/endpoints"), mode)
+    if not isinstance(listen, list) or not listen:
+        return  # nothing to listen on (a client), or the file lists none
+    if all(str(e).split("/", 1)[0] in protocols for e in listen):
+        return  # the file's own endpoints
+    for proto in ("tls", "quic"):
+        if proto in protocols:
+            config.insert_json5("listen/endpoints", json.dumps([f"{proto}/[::]:0"]))
+            return
+    raise TransportError(
+        f"the config allows only {', '.join(map(str, protocols))} links: give a listen "
+        "endpoint of one of them (--listen)",
+        status=2,
+    )
 
 
 class _Declared:
