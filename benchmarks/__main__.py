@@ -7,6 +7,7 @@ import sys
 
 BENCHMARKS = {
     "anchor": "benchmarks.anchor",
+    "chaos": "benchmarks.chaos",
     "fuzz": "benchmarks.fuzz",
     "ros2": "benchmarks.ros2",
     "runtime": "benchmarks.runtime",

@@ -128,6 +128,17 @@ class NetLab:
                 _run("ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root", "netem",
                      "loss", f"{loss_pct}%", "delay", f"{delay_ms}ms")  # fmt: skip
 
+    def blackhole(self, host: str, *, on: bool) -> None:
+        """Silently drop (or stop dropping) all traffic between ``host`` and the other hosts.
+
+        Toggled at random every fraction of a second, this makes a lossy link where the kernel
+        has no ``netem`` qdisc. Routes only: ``host``'s link, addresses and faults stay as they are.
+        """
+        action = "add" if on else "del"
+        _run("ip", "-n", self.ns(host), "route", action, "blackhole", f"{SUBNET}.0.0/16")
+        _run("ip", "-n", self.ns("router"), "route", action, "blackhole",
+             f"{self.address(host)}/32")  # fmt: skip
+
     def close(self) -> None:
         """Remove every namespace this lab made (their veths go with them)."""
         for name in reversed(self._made):
