@@ -125,15 +125,21 @@ class Attack:
     def robot_key(self, robot: str, topic: str) -> str:
         return f"{self.prefix}/robot/{robot}/{topic}"
 
+    def graph_key(self, coordinator: str) -> str:
+        """Each coordinator announces on its own key (a graph on another's key is dropped)."""
+        return f"{self.prefix}/control_graph/{coordinator}"
+
     # -- the issue's table ---------------------------------------------------------------
     def graph_epoch_max(self) -> Iterator[tuple[str, bytes]]:
         body = graph_body(U64_MAX, "zz-never-elected", self.robots)
-        yield f"{self.prefix}/control_graph", envelope("control_graph", body)
+        yield self.graph_key("zz-never-elected"), envelope("control_graph", body)
 
     def graph_epoch_max_as_coordinator(self) -> Iterator[tuple[str, bytes]]:
         # The lowest id is the elected coordinator in a team without a standalone one.
         body = graph_body(2**53 - 1, self.robots[0], list(reversed(self.robots)))
-        yield f"{self.prefix}/control_graph", envelope("control_graph", body)
+        yield self.graph_key(self.robots[0]), envelope("control_graph", body)
+        body |= {"term": 2**53 - 1}  # the top fence there is
+        yield self.graph_key(self.robots[0]), envelope("control_graph", body)
 
     def detections_huge(self) -> Iterator[tuple[str, bytes]]:
         robot, target = self.robots[-1], self.robots[0]
@@ -160,7 +166,7 @@ class Attack:
     def graph_flood_fake_ids(self, count: int = 300) -> Iterator[tuple[str, bytes]]:
         for k in range(count):
             body = graph_body(1000 + k, f"fake{k}", self.robots, padding_robots=3500)
-            yield f"{self.prefix}/control_graph", envelope("control_graph", body)
+            yield self.graph_key(f"fake{k}"), envelope("control_graph", body)
 
     def edges_seq_poison(self) -> Iterator[tuple[str, bytes]]:
         robot = self.robots[-1]
@@ -211,17 +217,15 @@ class Attack:
             self.robot_key(r1, "edges"),
             envelope("edges", edges_body(r1, r0, edges=[edges_body(r1, r0)["edges"][0]] * 2)),
         )  # the same edge twice
+        yield self.graph_key(r0), envelope("control_graph", graph_body(0, r0, self.robots))
         yield (
-            f"{self.prefix}/control_graph",
-            envelope("control_graph", graph_body(0, r0, self.robots)),
-        )
-        yield (
-            f"{self.prefix}/control_graph",
+            self.graph_key(r0),
             envelope("control_graph", graph_body(5, r0, self.robots) | {"frames": []}),
         )
+        yield self.graph_key(r1), envelope("control_graph", graph_body(9, r0, self.robots))
         cyclic = graph_body(2**40, "zz-never-elected", self.robots)
         cyclic["parents"] = {r: {"parent": r, "config": "x"} for r in self.robots}
-        yield f"{self.prefix}/control_graph", envelope("control_graph", cyclic)
+        yield self.graph_key("zz-never-elected"), envelope("control_graph", cyclic)
 
     # -- fuzz ----------------------------------------------------------------------------
     def fuzz(self, count: int, rng: random.Random) -> Iterator[tuple[str, bytes]]:
@@ -236,11 +240,7 @@ class Attack:
         for _ in range(count):
             robot = rng.choice(self.robots) if rng.random() < 0.5 else f"x{rng.randrange(10**6)}"
             topic = rng.choice(topics)
-            key = (
-                f"{self.prefix}/control_graph"
-                if rng.random() < 0.15
-                else self.robot_key(robot, topic)
-            )
+            key = self.graph_key(robot) if rng.random() < 0.15 else self.robot_key(robot, topic)
             kind, body = rng.choice(valid)(robot)
             roll = rng.random()
             if roll < 0.25:
@@ -370,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
                 if args.attack == "fuzz" and sent % 500 == 0:
                     # The queryables too: a get on the graph and on a pose, replies discarded.
                     for selector in (
-                        f"ctrlgraph/{args.team}/control_graph",
+                        f"ctrlgraph/{args.team}/control_graph/*",
                         attack.robot_key(rng.choice(robots), "pose"),
                     ):
                         for _ in session.get(selector, timeout=0.2):

@@ -178,7 +178,8 @@ async def _run(args: argparse.Namespace) -> int:
         while time.perf_counter() - start < seconds:
             k = n % len(robots)
             if k == 0 and n % (len(robots) * int(args.rate)) == 0:
-                transport.publish(keys.control_graph_key(team), graph)  # the 1 s heartbeat
+                # the 1 s heartbeat
+                transport.publish(keys.control_graph_key(team, robots[0]), graph)
             transport.publish(keys.robot_key(team, robots[k], "pose"), _pose(k + 1, robots[0]))
             n += 1
             await asyncio.sleep(max(0.0, start + n * step - time.perf_counter()))

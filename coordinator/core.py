@@ -5,18 +5,29 @@ Every coordinator candidate (each agent unless ``--no-coordinator``, and any sta
 the live robots' latest edges; only the *elected* one -- the live candidate with the lowest id in
 natural order -- computes and announces.
 
-- **Epochs** strictly increase over the team's lifetime, also across coordinator changes: each
-  candidate tracks the largest epoch announced by a *live* candidate (its own included, and the
-  answer to the ``get`` it makes on start-up) and a new coordinator announces ``max_seen + 1``.
-  An announcement from a candidate whose liveliness token has not been seen is kept aside (its
-  latest epoch, per candidate, at most :data:`~protocol.election.MAX_PENDING` of them) and
-  counted when the token appears, so a forged announcement from an id that never runs cannot
-  push the team's epochs to the end of their range. An announcement at or above our own epoch
-  from another live candidate (a split healed), or one in *our* name that we did not send, is
-  outbid at once. If the epoch space is exhausted (:data:`~protocol.messages.MAX_EPOCH`), the
-  error is logged once and the current graph is kept. A candidate does not claim until its
-  start-up query is answered (``StartupDone``), so a restarted candidate with the lowest id
-  cannot announce a stale epoch.
+- **Fenced epochs** (docs/protocol.md, "Fencing"): announcements are ordered by
+  ``(term, epoch, coordinator)``. Each time a candidate becomes elected it claims a new *term*,
+  ``max(largest term seen + 1, POSIX milliseconds)``; epochs go on increasing as before (the
+  largest seen + 1; a new term starts again at 1 only when they run out). So a successor outranks everything its predecessor announced even if it missed the last
+  announcements, a restarted candidate outranks its earlier life (the clock moved on), and a
+  resumed old coordinator's graphs (an older term) are never followed again. Terms are learned
+  from announcements of *live* candidates (its own included, and the answers to the ``get`` it
+  makes on start-up) and from the ``term`` that live robots' edges say they follow -- the way a
+  coordinator hears that the other side of a healed partition followed a newer term, or that it
+  missed a whole reign. A newer term than ours, an announcement at or above our fence from
+  another live candidate (a split healed), or one in *our* name that we did not send, is outbid
+  at once. An announcement from a candidate whose liveliness token has not been seen is kept
+  aside (its latest term and epoch, per candidate, at most
+  :data:`~protocol.election.MAX_PENDING` of them) and counted when the token appears, so a
+  forged announcement from an id that never runs cannot push the team's terms to the end of
+  their range. An exhausted epoch range starts a new term; if the term range is exhausted
+  (:data:`~protocol.messages.MAX_TERM`, only by forged input) the error is logged once and the
+  current graph is kept. A candidate does not claim until its start-up query is answered
+  (``StartupDone``).
+- **Settled start** (docs/protocol.md): a robot whose token appeared counts once its first edges
+  are in, or ``join_grace_s`` after its token appeared, whichever is first; while a robot is
+  joining, a recomputation waits for it (bounded by that grace) unless a robot left, so a
+  forming team's first graph already has everyone whose edges are in.
 - **Edges ordering**: a robot's edges replace the ones held for it if their ``seq`` is at least
   the held one's, or if the held ones have not been refreshed for ``edges_stale_s`` of our own
   receive time (whatever the new ``seq``); what is held for a robot is forgotten when its
@@ -64,6 +75,7 @@ from protocol.ids import natural_key
 from protocol.messages import (
     MAX_EPOCH,
     MAX_ROBOTS,
+    MAX_TERM,
     ControlGraphMessage,
     Edges,
     FrameInfo,
@@ -94,6 +106,8 @@ class CoordinatorConfig:
 
     ``edges_stale_s`` is how long a robot's held edges stand against edges with a lower ``seq``
     when they are not refreshed (a few of the agents' 1 s edges heartbeats; module docstring).
+    ``join_grace_s`` is how long a robot whose token appeared may be waited for before its first
+    edges (about one edges heartbeat; 0 counts robots at once, as before the settled start).
     """
 
     team: str
@@ -108,6 +122,7 @@ class CoordinatorConfig:
     reannounce_s: float = 1.0
     edges_stale_s: float = 3.0
     bounds: tuple[Bound, ...] = ()
+    join_grace_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -152,16 +167,20 @@ class CoordinatorCore:
 
     def __init__(self, config: CoordinatorConfig) -> None:
         self.config = config
-        self._key = keys.control_graph_key(config.team)
+        self._key = keys.control_graph_key(config.team, config.candidate_id)
         self.edges: dict[str, Edges] = {}  # robot -> its latest accepted edges
         self._edges_at: dict[str, float] = {}  # robot -> when they were accepted (our clock)
         self._tokenless: OrderedDict[str, None] = OrderedDict()  # robots in edges without a token
         self.live_robots: frozenset[str] = frozenset()
         self._members: frozenset[str] = frozenset()  # the live robots considered
         self.live_candidates: frozenset[str] = frozenset()
-        self.max_epoch = 0
-        # Latest epoch announced by each candidate whose token we have not seen (yet).
-        self._pending_epochs: OrderedDict[str, int] = OrderedDict()
+        self.term = 0  # the term we announce in (claimed when elected)
+        self.max_term = 0  # the largest term seen (live candidates, our own, live robots' edges)
+        self.max_epoch = 0  # the largest epoch seen (epochs also increase across terms)
+        # Latest (term, epoch) announced by each candidate whose token we have not seen (yet).
+        self._pending_epochs: OrderedDict[str, tuple[int, int]] = OrderedDict()
+        self._joining: dict[str, float] = {}  # robot -> until when we wait for its first edges
+        self._left = False  # a robot left since the last recomputation: do not wait for joiners
         self._exhausted = False
         self._too_many_logged = False
         self._left_out: frozenset[tuple[str, str, str]] = frozenset()
@@ -189,7 +208,7 @@ class CoordinatorCore:
         elif isinstance(event, CoordinatorsChanged):
             self.live_candidates = event.live
             for candidate in [c for c in self._pending_epochs if c in event.live]:
-                self._count_epoch(candidate, self._pending_epochs.pop(candidate), event.now)
+                self._learn(*self._pending_epochs.pop(candidate), event.now)
             self._elect(event.now, out)
         elif isinstance(event, ControlGraphSeen):
             self._on_graph(event.message, event.now)
@@ -204,7 +223,10 @@ class CoordinatorCore:
         if not self.elected or self._dirty_since is None:
             return None
         debounce = self.config.debounce_s
-        return min(self._dirty_since + debounce, self._first_dirty + 4 * debounce)
+        due = min(self._dirty_since + debounce, self._first_dirty + 4 * debounce)
+        if self._joining and not self._left:
+            due = max(due, min(self._joining.values()))  # waiting for a joiner's first edges
+        return due
 
     # -- edges ------------------------------------------------------------------------------
     def _on_edges(self, message: Edges, now: float, out: list[Publish | LogLine]) -> None:
@@ -220,6 +242,10 @@ class CoordinatorCore:
         first = held is None
         self.edges[robot] = message
         self._edges_at[robot] = now
+        if robot in self.live_robots:
+            self._learn(message.term, 0, now)
+            if self._joining.pop(robot, None) is not None:
+                self._update_members(out)
         if robot not in self.live_robots:
             self._tokenless[robot] = None
             self._tokenless.move_to_end(robot)
@@ -239,8 +265,14 @@ class CoordinatorCore:
         # What a robot said is scoped to its liveliness session: forgotten when its token goes.
         for gone in self.live_robots - live:
             self._forget_edges(gone)
+            self._joining.pop(gone, None)
+            self._left = True
         for joined in live - self.live_robots:
             self._tokenless.pop(joined, None)  # its edges (if any) are a member's now
+            if joined not in self.edges and self.config.join_grace_s > 0:
+                self._joining[joined] = now + self.config.join_grace_s
+            elif joined in self.edges:
+                self._learn(self.edges[joined].term, 0, now)
         self.live_robots = live
         self._update_members(out)
         self._check(now)
@@ -251,7 +283,7 @@ class CoordinatorCore:
         Beyond the largest team a control graph can describe, robots whose edges we hold (every
         running agent sends them) come first, then the lowest ids.
         """
-        live = self.live_robots
+        live = self.live_robots - self._joining.keys()
         if len(live) <= MAX_ROBOTS:
             self._members = live
             self._too_many_logged = False
@@ -270,38 +302,51 @@ class CoordinatorCore:
 
     # -- epochs -----------------------------------------------------------------------------
     def _on_graph(self, message: ControlGraphMessage, now: float) -> None:
-        """An announcement from anyone: learn its epoch if its sender is live (docstring)."""
+        """An announcement from anyone: learn its fence if its sender is live (docstring)."""
         sender = message.coordinator
+        fence = (message.term, message.epoch)
         if sender == self.config.candidate_id:
+            self.max_term = max(self.max_term, message.term)
             self.max_epoch = max(self.max_epoch, message.epoch)
             current = self.current
             if (
                 self.elected
                 and current is not None
-                and message.epoch >= current.epoch
+                and fence >= current.version
                 and message != current
             ):
                 # In our name, but not what we sent: followers may take it, so outbid it now.
                 self._force_epoch = True
                 self._mark(now)
         elif sender in self.live_candidates:
-            self._count_epoch(sender, message.epoch, now)
+            self._learn(*fence, now)
         else:
             kept = self._pending_epochs.get(sender)
-            self._pending_epochs[sender] = (
-                message.epoch if kept is None else max(kept, message.epoch)
-            )
+            self._pending_epochs[sender] = fence if kept is None else max(kept, fence)
             self._pending_epochs.move_to_end(sender)
             while len(self._pending_epochs) > MAX_PENDING:
                 self._pending_epochs.popitem(last=False)
 
-    def _count_epoch(self, sender: str, epoch: int, now: float) -> None:
-        """The epoch of another live candidate's announcement counts."""
+    def _learn(self, term: int, epoch: int, now: float) -> None:
+        """A live peer's ``(term, epoch)`` counts: outbid it if it reaches our fence."""
+        self.max_term = max(self.max_term, term)
         self.max_epoch = max(self.max_epoch, epoch)
-        if self.current is not None and self.elected and epoch >= self.current.epoch:
-            # Someone else announced at least our epoch (a split healed): outbid it.
+        if self.current is not None and self.elected and (term, epoch) >= self.current.version:
+            # Someone else announced at least our fence (a split healed), or robots follow a
+            # newer term than ours: outbid it.
             self._force_epoch = True
             self._mark(now)
+
+    def _next_version(self, now: float) -> tuple[int, int] | None:
+        """The ``(term, epoch)`` of our next announcement, or ``None`` if none is left."""
+        epoch = max(self.max_epoch, self.current.epoch if self.current is not None else 0) + 1
+        if self.current is not None and self.term >= self.max_term and epoch <= MAX_EPOCH:
+            return self.term, epoch
+        # A new reign, a newer term seen, or the epochs used up: a new term.
+        claim = max(self.max_term + 1, int(now * 1000) if math.isfinite(now) else 0)
+        if claim > MAX_TERM:
+            return None
+        return claim, epoch if epoch <= MAX_EPOCH else 1
 
     # -- election ---------------------------------------------------------------------------
     def _elect(self, now: float, out: list[Publish | LogLine]) -> None:
@@ -309,7 +354,11 @@ class CoordinatorCore:
         elected = self.ready and elected_coordinator(live) == self.config.candidate_id
         if elected and not self.elected:
             out.append(
-                LogLine("info", f"elected coordinator (epochs continue after {self.max_epoch})")
+                LogLine(
+                    "info",
+                    f"elected coordinator (a new term after term {self.max_term}, "
+                    f"epoch {self.max_epoch})",
+                )
             )
             self.elected = True
             self.current = None
@@ -418,14 +467,31 @@ class CoordinatorCore:
 
     # -- computing and announcing -----------------------------------------------------------
     def _step(self, now: float, out: list[Publish | LogLine]) -> None:
+        if self._joining:
+            # Joiners whose grace ran out count without edges (a clock step back ends it too).
+            expired = [
+                robot
+                for robot, until in self._joining.items()
+                if now >= until or until - now > self.config.join_grace_s
+            ]
+            for robot in expired:
+                del self._joining[robot]
+            if expired:
+                self._update_members(out)
+                self._check(now)
         if not self.elected:
             return
         debounce = self.config.debounce_s
-        if self._dirty_since is not None and (
-            _elapsed(now, self._dirty_since, debounce)
-            or _elapsed(now, self._first_dirty, 4 * debounce)
+        if (
+            self._dirty_since is not None
+            and (not self._joining or self._left)
+            and (
+                _elapsed(now, self._dirty_since, debounce)
+                or _elapsed(now, self._first_dirty, 4 * debounce)
+            )
         ):
             self._dirty_since = None
+            self._left = False
             self._recompute(now, out)
         if self.current is not None and _elapsed(
             now, self._last_announce, self.config.reannounce_s
@@ -531,21 +597,27 @@ class CoordinatorCore:
             and self.current.frames == frames
         ):
             return  # same control graph: no new epoch
-        if self.max_epoch >= MAX_EPOCH:
+        version = self._next_version(now)
+        if version is None:
             if not self._exhausted:
                 self._exhausted = True
                 out.append(
                     LogLine(
                         "error",
-                        f"epoch space exhausted (an announcement of a live candidate or in our "
-                        f"name reached {MAX_EPOCH}): keeping the current control graph",
+                        f"term space exhausted (an announcement of a live candidate, an edges "
+                        f"message of a live robot or one in our name reached {MAX_TERM}): "
+                        "keeping the current control graph",
                     )
                 )
             return
-        self.max_epoch += 1
+        if version[0] != self.term:
+            out.append(LogLine("info", f"term {version[0]} claimed"))
+        self.term, epoch = version
+        self.max_term, self.max_epoch = max(self.max_term, self.term), max(self.max_epoch, epoch)
         self.result = result
         self.current = ControlGraphMessage(
-            epoch=self.max_epoch,
+            term=self.term,
+            epoch=epoch,
             coordinator=self.config.candidate_id,
             anchor=result.anchor,
             parents=parents,
@@ -561,7 +633,8 @@ class CoordinatorCore:
         out.append(
             LogLine(
                 "info",
-                f"epoch {self.max_epoch}: anchor {result.anchor}, {len(result.robots)} robots, "
+                f"epoch {epoch} (term {self.term}): anchor {result.anchor}, "
+                f"{len(result.robots)} robots, "
                 f"{len(frames)} frame(s)",
             )
         )

@@ -16,8 +16,9 @@ class Publish:
 
     @property
     def kind(self) -> str:
-        """The last chunk of the key (``pose``, ``edges``, ``control_graph`` ...)."""
-        return self.key.rsplit("/", 1)[-1]
+        """The topic of the key: ``pose``, ``edges``, ... or ``control_graph``."""
+        parts = self.key.split("/")
+        return "control_graph" if len(parts) == 4 and parts[2] == "control_graph" else parts[-1]
 
 
 @dataclass(frozen=True)

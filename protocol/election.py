@@ -6,10 +6,17 @@ all apply the same two rules, so that they can never disagree about the current 
 - **Election** (:func:`elected_coordinator`): the live candidate with the lowest id in natural
   order.
 - **Acceptance** (:class:`GraphFollower`): a peer follows an announcement only if it comes from
-  the coordinator it sees elected and its epoch is newer than the one it follows. An announcement
-  from a candidate that is not (yet) elected is kept aside -- its liveliness token may simply not
-  have arrived yet -- and taken up if that candidate becomes the elected one. What is kept aside
-  is bounded: one announcement per candidate, at most :data:`MAX_PENDING` candidates.
+  the coordinator it sees elected and its fence -- ``(term, epoch, coordinator)``,
+  :meth:`~protocol.messages.ControlGraphMessage.order` -- is greater than that of the graph it
+  follows. A coordinator claims a new term, greater than every term it has seen, each time it
+  becomes elected, so the successor of a coordinator outranks everything its predecessor
+  announced even if it missed some of it, and a resumed old coordinator's graph (an older term)
+  is never taken again. An announcement from a candidate that is not (yet) elected is kept
+  aside -- its liveliness token may simply not have arrived yet -- and taken up if that
+  candidate becomes the elected one. What is kept aside is bounded: one announcement per
+  candidate, at most :data:`MAX_PENDING` candidates. Callers check, with
+  :func:`protocol.inbound.decode_on_key`, that an announcement came on the key of the
+  coordinator it names.
 
 >>> follower = GraphFollower()
 >>> elected_coordinator({"10", "9", "c2"})
@@ -61,14 +68,14 @@ class GraphFollower:
         """Consider an announcement; ``True`` if it is now :attr:`current`."""
         if message.coordinator != self.coordinator:
             kept = self._pending.get(message.coordinator)
-            if kept is None or message.epoch > kept.epoch:
+            if kept is None or message.order() > kept.order():
                 self._pending[message.coordinator] = message
                 self._pending.move_to_end(message.coordinator)
                 while len(self._pending) > self._max_pending:
                     self._pending.popitem(last=False)  # the least recently offered goes first
             return False
         self._pending.pop(message.coordinator, None)
-        if self.current is not None and message.epoch <= self.current.epoch:
+        if self.current is not None and message.order() <= self.current.order():
             return False
         self.current = message
         return True

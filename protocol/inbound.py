@@ -10,7 +10,7 @@ attacker-chosen value.
 from __future__ import annotations
 
 from protocol import keys
-from protocol.messages import Message, RemoteProtocolError, decode
+from protocol.messages import ControlGraphMessage, Message, RemoteProtocolError, decode
 
 __all__ = ["decode_on_key", "fault_kind"]
 
@@ -23,9 +23,16 @@ def decode_on_key(team: str, key: str, payload: bytes, expected: str) -> Message
     Raises
     ------
     RemoteProtocolError
-        The payload is not a valid ``expected`` message, or its robot differs from the key's.
+        The payload is not a valid ``expected`` message, its robot differs from the key's, or a
+        control graph's coordinator differs from the id of the key it came on.
     """
     message = decode(payload, expected=expected)
+    if isinstance(message, ControlGraphMessage):
+        if keys.parse_control_graph_key(team, key) != message.coordinator:
+            raise RemoteProtocolError(
+                "control_graph.coordinator: body coordinator differs from the key's id"
+            )
+        return message
     parsed = keys.parse_robot_key(team, key)
     robot = getattr(message, "robot", None)
     if parsed is not None and robot is not None and parsed[0] != robot:

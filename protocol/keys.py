@@ -22,8 +22,10 @@ __all__ = [
     "alive_robot_key",
     "alive_robot_wildcard",
     "control_graph_key",
+    "control_graph_wildcard",
     "is_valid_chunk",
     "parse_alive_key",
+    "parse_control_graph_key",
     "parse_robot_key",
     "robot_key",
     "robot_wildcard",
@@ -77,9 +79,37 @@ def team_wildcard(team: str) -> str:
     return f"{PREFIX}/{validate_chunk(team, 'team')}/**"
 
 
-def control_graph_key(team: str) -> str:
-    """``ctrlgraph/<team>/control_graph``: the coordinator's announcement (also a queryable)."""
-    return f"{PREFIX}/{validate_chunk(team, 'team')}/control_graph"
+def control_graph_key(team: str, coordinator_id: str) -> str:
+    """``ctrlgraph/<team>/control_graph/<id>``: one coordinator's announcements (and queryable).
+
+    Each candidate announces on its own key, so that access control can let a robot announce
+    only as itself (docs/security.md); followers take a graph only from the key of the id it
+    names, and only while that id is elected.
+    """
+    return f"{PREFIX}/{validate_chunk(team, 'team')}/control_graph/{validate_chunk(coordinator_id)}"
+
+
+def control_graph_wildcard(team: str) -> str:
+    """``ctrlgraph/<team>/control_graph/*``: every coordinator's announcements."""
+    return f"{PREFIX}/{validate_chunk(team, 'team')}/control_graph/*"
+
+
+def parse_control_graph_key(team: str, key: str) -> str | None:
+    """The coordinator id of a control graph key of this team, else ``None``.
+
+    >>> parse_control_graph_key("demo", "ctrlgraph/demo/control_graph/1")
+    '1'
+    """
+    parts = key.split("/")
+    if (
+        len(parts) == 4
+        and parts[0] == PREFIX
+        and parts[1] == team
+        and parts[2] == "control_graph"
+        and is_valid_chunk(parts[3])
+    ):
+        return parts[3]
+    return None
 
 
 def alive_robot_key(team: str, robot_id: str) -> str:

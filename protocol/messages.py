@@ -47,6 +47,7 @@ import msgpack
 import numpy as np
 
 from protocol.distributions import Distribution, DistributionError, from_dict, short_repr
+from protocol.ids import natural_key
 from protocol.keys import is_valid_chunk
 
 __all__ = [
@@ -70,6 +71,7 @@ __all__ = [
     "MAX_PAYLOAD_BYTES",
     "MAX_ROBOTS",
     "MAX_SEQ",
+    "MAX_TERM",
     "MAX_TEXT_BYTES",
     "VERSION",
     "ControlGraphMessage",
@@ -78,6 +80,7 @@ __all__ = [
     "EdgeReport",
     "Edges",
     "FrameInfo",
+    "GraphOrder",
     "LocalProtocolError",
     "Message",
     "ParentLink",
@@ -96,8 +99,13 @@ VERSION = 1
 MAX_COUNTER = 2**53 - 1
 """Largest epoch or edges ``seq``: ``+ 1`` is still exact as a float and far inside msgpack's
 64-bit integers; at a million increments a second it lasts 285 years."""
+GraphOrder: TypeAlias = tuple[int, int, tuple[tuple[tuple[int, int, str], ...], str]]
+"""``(term, epoch, natural_key(coordinator))``: see :meth:`ControlGraphMessage.order`."""
+
 MAX_EPOCH = MAX_COUNTER
 """Largest control-graph epoch (a pose's epoch is at least 0, an announcement's at least 1)."""
+MAX_TERM = MAX_COUNTER
+"""Largest ``term`` (a coordinator claims at least POSIX milliseconds: 285,000 years of them)."""
 MAX_SEQ = MAX_COUNTER
 """Largest edges ``seq`` (at least 0)."""
 MAX_HOPS = 10_000
@@ -535,12 +543,17 @@ class EdgeReport:
 
 @dataclass(frozen=True)
 class Edges(Message):
-    """A robot's outgoing monitoring edges (complete list; ``seq`` increases per change)."""
+    """A robot's outgoing monitoring edges (complete list; ``seq`` increases per change).
+
+    ``term`` is the term of the control graph the robot follows (0: none, or a v1 agent): it
+    tells a coordinator that a newer term exists somewhere (docs/protocol.md, "Fencing").
+    """
 
     robot: str
     stamp: float
     seq: int
     edges: tuple[EdgeReport, ...] = ()
+    term: int = 0
     kind: ClassVar[str] = "edges"
 
     def body(self) -> dict[str, Any]:  # noqa: D102
@@ -549,6 +562,7 @@ class Edges(Message):
             "stamp": self.stamp,
             "seq": self.seq,
             "edges": [e.to_wire() for e in self.edges],
+            "term": self.term,
         }
 
     @classmethod
@@ -574,7 +588,8 @@ class Edges(Message):
                     f"duplicate edge to {short_repr(edge.target)} ({short_repr(edge.config)})",
                 )
             seen.add((edge.target, edge.config))
-        return _construct(cls, robot=robot, stamp=stamp, seq=seq, edges=edges)
+        term = _integer(body.get("term", 0), f"{k}.term", remote, low=0, high=MAX_TERM)
+        return _construct(cls, robot=robot, stamp=stamp, seq=seq, edges=edges, term=term)
 
 
 @dataclass(frozen=True)
@@ -590,7 +605,13 @@ class Pose(Message):
     hops: int
     state: PoseState
     stamp: float
+    term: int = 0
     kind: ClassVar[str] = "pose"
+
+    @property
+    def version(self) -> tuple[int, int]:
+        """``(term, epoch)`` of the control graph this pose was computed in."""
+        return (self.term, self.epoch)
 
     def body(self) -> dict[str, Any]:  # noqa: D102
         return {
@@ -605,6 +626,7 @@ class Pose(Message):
             "hops": self.hops,
             "state": self.state,
             "stamp": self.stamp,
+            "term": self.term,
         }
 
     @classmethod
@@ -640,6 +662,7 @@ class Pose(Message):
             hops=hops,
             state=state,
             stamp=_stamp(_field(body, "stamp", k, remote), f"{k}.stamp", remote),
+            term=_integer(body.get("term", 0), f"{k}.term", remote, low=0, high=MAX_TERM),
         )
 
 
@@ -674,7 +697,21 @@ class ControlGraphMessage(Message):
     policy: str
     stamp: float
     strategy: str = "optimal"
+    term: int = 0
     kind: ClassVar[str] = "control_graph"
+
+    @property
+    def version(self) -> tuple[int, int]:
+        """``(term, epoch)``: what a pose computed in this graph carries."""
+        return (self.term, self.epoch)
+
+    def order(self) -> GraphOrder:
+        """The fence: ``(term, epoch, coordinator)``, the coordinator in natural id order.
+
+        Announcements are ordered by it and a follower takes only a greater one; two different
+        graphs never share it (docs/protocol.md, "Fencing").
+        """
+        return (self.term, self.epoch, natural_key(self.coordinator))
 
     def body(self) -> dict[str, Any]:  # noqa: D102
         return {
@@ -692,6 +729,7 @@ class ControlGraphMessage(Message):
             "policy": self.policy,
             "strategy": self.strategy,
             "stamp": self.stamp,
+            "term": self.term,
         }
 
     @classmethod
@@ -772,6 +810,7 @@ class ControlGraphMessage(Message):
             policy=text("policy", _field(body, "policy", k, remote)),
             stamp=_stamp(_field(body, "stamp", k, remote), f"{k}.stamp", remote),
             strategy=text("strategy", body.get("strategy", "optimal")),
+            term=_integer(body.get("term", 0), f"{k}.term", remote, low=0, high=MAX_TERM),
         )
 
     def frame_of(self, robot: str) -> FrameInfo | None:

@@ -355,7 +355,7 @@ class Node:
             self._handles.append(t.watch_liveliness(wildcard, on_token, inbox=policy))
         self._handles.append(
             t.subscribe(
-                keys.control_graph_key(team),
+                keys.control_graph_wildcard(team),
                 self._handler("control graph handler", self._on_graph),
                 lossy=False,
                 inbox=topic_policy("control_graph"),
@@ -385,13 +385,15 @@ class Node:
             coordinator = self.coordinator
             self._handles.append(
                 t.declare_queryable(
-                    keys.control_graph_key(team),
+                    keys.control_graph_key(team, coordinator.config.candidate_id),
                     lambda: coordinator.snapshot if coordinator.elected else None,
                 )
             )
         # Late joiners get the current graph at once; candidates learn the epoch before claiming.
         try:
-            replies = await t.get(keys.control_graph_key(team), timeout_s=STARTUP_QUERY_TIMEOUT_S)
+            replies = await t.get(
+                keys.control_graph_wildcard(team), timeout_s=STARTUP_QUERY_TIMEOUT_S
+            )
         except TimeoutError:
             replies = []
         except Exception as err:

@@ -151,7 +151,7 @@ class TeamObserver:
                 candidates, token, inbox=liveliness_policy(candidates, prefer=self._live_token)
             ),
             t.subscribe(
-                keys.control_graph_key(team),
+                keys.control_graph_wildcard(team),
                 self._contained("control graph handler", self._graph),
                 lossy=False,
                 inbox=topic_policy("control_graph"),
@@ -173,7 +173,9 @@ class TeamObserver:
     async def fetch_current(self) -> None:
         """Ask the coordinator for the current graph (late joiners)."""
         try:
-            replies = await self.transport.get(keys.control_graph_key(self.team), timeout_s=0.5)
+            replies = await self.transport.get(
+                keys.control_graph_wildcard(self.team), timeout_s=0.5
+            )
         except TimeoutError:
             return
         except Exception as err:

@@ -383,7 +383,7 @@ class TeamRecorder:
 
     def log_control_graph(self, graph: ControlGraphMessage, stamp: float) -> None:
         """``team/control_graph`` with the anchor highlighted, and an event on changes."""
-        if self.graph is not None and graph.epoch <= self.graph.epoch:
+        if self.graph is not None and graph.order() <= self.graph.order():
             return
         previous, self.graph = self.graph, graph
         rr = self.rr

@@ -24,7 +24,7 @@ config = zenoh.Config()
 config.insert_json5("mode", '"peer"')
 config.insert_json5("connect/endpoints", json.dumps([endpoint]))
 config.insert_json5("scouting/multicast/enabled", "false")
-graph_key = f"ctrlgraph/{team}/control_graph"
+graph_key = f"ctrlgraph/{team}/control_graph/1"
 small = os.urandom(64)
 big = msgpack.packb({"v": 2, "kind": "edges", "body": list(range(60_000))})
 oversized = os.urandom(3 * 1024 * 1024)

@@ -2,7 +2,8 @@
 
     python stock_client.py TEAM ENDPOINT TIMEOUT_S
 
-It subscribes to ``ctrlgraph/<team>/control_graph`` and also queries it (``get``), and prints the
+It subscribes to ``ctrlgraph/<team>/control_graph/**`` (every coordinator announces on its own
+``control_graph/<id>``) and also queries it (``get``), and prints the
 first envelope it receives, decoded with plain msgpack, as one JSON line.
 """
 
@@ -18,7 +19,7 @@ config = zenoh.Config()
 config.insert_json5("mode", '"peer"')
 config.insert_json5("connect/endpoints", json.dumps([endpoint]))
 config.insert_json5("scouting/multicast/enabled", "false")
-key = f"ctrlgraph/{team}/control_graph"
+key = f"ctrlgraph/{team}/control_graph/**"
 got = []
 done = threading.Event()
 

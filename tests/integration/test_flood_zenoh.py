@@ -92,7 +92,7 @@ async def test_legitimate_edges_and_graphs_get_through_a_junk_flood(
     # recompute over the flood's 2,000 invented robots, which costs the core minutes.
     legit.declare_token(keys.alive_coordinator_key(TEAM, "1"))
     await wait_for(lambda: "1" in node._live_robots and "1" in node._live_candidates)
-    edges_key, graph_key = keys.robot_key(TEAM, "1", "edges"), keys.control_graph_key(TEAM)
+    edges_key, graph_key = keys.robot_key(TEAM, "1", "edges"), keys.control_graph_key(TEAM, "1")
 
     def received() -> tuple[bool, bool]:
         edges = any(k == edges_key and isinstance(m, Edges) and m.seq >= 1 for k, m in got)

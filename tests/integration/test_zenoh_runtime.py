@@ -153,7 +153,7 @@ async def test_a_stock_zenoh_client_reads_the_control_graph_without_project_code
             await task
         stop.set()
         await world_task
-    assert keys.control_graph_key(team.name) == f"ctrlgraph/{team.name}/control_graph"
+    assert keys.control_graph_key(team.name, "1") == f"ctrlgraph/{team.name}/control_graph/1"
 
 
 async def test_clients_behind_a_router_reach_each_other(endpoint) -> None:

@@ -370,7 +370,7 @@ async def test_a_ros_fed_node_hears_its_detections_only_from_ros() -> None:
     await node.start()
     try:
         subscribed = {key_expr for key_expr, _, _ in network.subscribers}
-        assert key not in subscribed and keys.control_graph_key("t") in subscribed
+        assert key not in subscribed and keys.control_graph_wildcard("t") in subscribed
         frame = Detections(
             robot="1",
             stamp=1.0,

@@ -144,7 +144,7 @@ async def test_malformed_traffic_does_not_disturb_the_team(up, example) -> None:
                 }
             ),
         ),  # id mismatch
-        (keys.control_graph_key(run.team), b"\x00" * 64),
+        (keys.control_graph_key(run.team, "1"), b"\x00" * 64),
     ]
     deadline = time.monotonic() + 1.0
     while time.monotonic() < deadline:

@@ -24,6 +24,7 @@ from protocol.messages import (
     MAX_EPOCH,
     MAX_ROBOTS,
     MAX_SEQ,
+    MAX_TERM,
     ControlGraphMessage,
     EdgeReport,
     Edges,
@@ -131,8 +132,11 @@ def test_an_identical_result_is_not_a_new_epoch_but_is_reannounced() -> None:
     assert core.snapshot is not None
 
 
-def graph_from(coordinator: str, epoch: int, *, anchor: str = "a") -> ControlGraphMessage:
+def graph_from(
+    coordinator: str, epoch: int, *, anchor: str = "a", term: int = 0
+) -> ControlGraphMessage:
     return ControlGraphMessage(
+        term=term,
         epoch=epoch,
         coordinator=coordinator,
         anchor=anchor,
@@ -181,6 +185,7 @@ def test_an_epoch_counts_only_once_its_candidates_token_is_seen_in_either_order(
     core.handle(CoordinatorsChanged(frozenset({"c"}), 0.5))  # b and e left: what counted stays
     core.handle(StartupDone(0.5))
     core.handle(RobotsChanged(frozenset({"a"}), 0.5))
+    core.handle(EdgesReceived(edges("a", 1), 0.5))
     core.handle(Tick(0.6))
     assert core.current is not None and core.current.epoch == 51
 
@@ -202,12 +207,18 @@ def test_a_healed_split_is_outbid_when_the_other_coordinators_token_arrives() ->
     core = elected_core(debounce_s=0.01)
     pair_team(core, 0.02, 0.03, now=1.0, seq=1)
     (first,) = announcements(core.handle(Tick(1.05)))
-    # The other part's coordinator d announced epoch 9; its announcement arrives first.
-    assert announcements(core.handle(ControlGraphSeen(graph_from("d", 9), 2.0))) == []
+    # The other part's coordinator d claimed a later term; its announcement arrives first.
+    later = graph_from("d", 9, term=first.term + 500)
+    assert announcements(core.handle(ControlGraphSeen(later, 2.0))) == []
     assert core.max_epoch == first.epoch
     core.handle(CoordinatorsChanged(frozenset({"c", "d"}), 2.1))
     (outbid,) = announcements(core.handle(Tick(2.2)))
-    assert outbid.epoch == 10 and outbid.coordinator == "c" and core.elected
+    assert outbid.coordinator == "c" and core.elected
+    assert outbid.order() > later.order() and outbid.term > later.term and outbid.epoch == 10
+    # An earlier term from the other part needs no outbidding: followers rank ours above it.
+    core.handle(CoordinatorsChanged(frozenset({"c", "d", "e"}), 3.0))
+    assert announcements(core.handle(ControlGraphSeen(graph_from("e", 99, term=1), 3.0))) == []
+    assert [g.epoch for g in announcements(core.handle(Tick(3.05)))] == []
 
 
 def test_a_graph_in_our_name_that_we_did_not_send_is_outbid_at_once() -> None:
@@ -217,31 +228,46 @@ def test_a_graph_in_our_name_that_we_did_not_send_is_outbid_at_once() -> None:
     # Our own announcement coming back changes nothing.
     core.handle(ControlGraphSeen(ours, 1.1))
     assert announcements(core.handle(Tick(1.2))) == []
-    # Same epoch, other content, in our name: followers cannot tell; outbid it.
-    forged = graph_from("c", ours.epoch, anchor="b")
+    # Same fence, other content, in our name: followers cannot tell; outbid it.
+    forged = graph_from("c", ours.epoch, anchor="b", term=ours.term)
     core.handle(ControlGraphSeen(forged, 1.3))
     (outbid,) = announcements(core.handle(Tick(1.35)))
-    assert outbid.epoch == ours.epoch + 1 and outbid.anchor == ours.anchor
+    assert outbid.version == (ours.term, ours.epoch + 1) and outbid.anchor == ours.anchor
     # A higher epoch in our name: outbid above it.
-    core.handle(ControlGraphSeen(graph_from("c", 1000, anchor="b"), 1.4))
+    core.handle(ControlGraphSeen(graph_from("c", 1000, anchor="b", term=ours.term), 1.4))
     (again,) = announcements(core.handle(Tick(1.45)))
-    assert again.epoch == 1001 and again.anchor == ours.anchor
+    assert again.version == (ours.term, 1001) and again.anchor == ours.anchor
+    # A higher term in our name: a new term above it.
+    core.handle(ControlGraphSeen(graph_from("c", 5, anchor="b", term=ours.term + 7), 1.46))
+    (third,) = announcements(core.handle(Tick(1.48)))
+    assert third.term > ours.term + 7 and third.epoch == 1002 and third.anchor == ours.anchor
+    outbid = third
     # An older one in our name (a late copy of an earlier announcement) is not outbid.
     core.handle(ControlGraphSeen(outbid, 1.5))
     assert announcements(core.handle(Tick(1.55))) == []
 
 
-def test_exhausted_epochs_log_an_error_once_and_keep_the_current_graph() -> None:
+def test_exhausted_epochs_start_a_new_term() -> None:
     core = elected_core(debounce_s=0.01, reannounce_s=1.0)
     pair_team(core, 0.02, 0.03, now=1.0, seq=1)
     (ours,) = announcements(core.handle(Tick(1.05)))
-    out = core.handle(ControlGraphSeen(graph_from("c", MAX_EPOCH, anchor="b"), 2.0))
+    out = core.handle(ControlGraphSeen(graph_from("c", MAX_EPOCH, anchor="b", term=ours.term), 2.0))
+    (outbid,) = announcements(out + core.handle(Tick(2.05)))
+    assert outbid.term > ours.term and outbid.epoch == 1 and outbid.order() > ours.order()
+    assert outbid.anchor == ours.anchor
+
+
+def test_exhausted_terms_log_an_error_once_and_keep_the_current_graph() -> None:
+    core = elected_core(debounce_s=0.01, reannounce_s=1.0)
+    pair_team(core, 0.02, 0.03, now=1.0, seq=1)
+    (ours,) = announcements(core.handle(Tick(1.05)))
+    out = core.handle(ControlGraphSeen(graph_from("c", 3, anchor="b", term=MAX_TERM), 2.0))
     out += core.handle(Tick(2.05))
-    out += core.handle(ControlGraphSeen(graph_from("c", MAX_EPOCH, anchor="a"), 2.1))
+    out += core.handle(ControlGraphSeen(graph_from("c", 4, anchor="a", term=MAX_TERM), 2.1))
     out += core.handle(Tick(2.15))
     errors = [c.text for c in out if isinstance(c, LogLine) and c.level == "error"]
-    assert len(errors) == 1 and "epoch space exhausted" in errors[0]
-    assert core.current == ours and core.max_epoch == MAX_EPOCH
+    assert len(errors) == 1 and "term space exhausted" in errors[0]
+    assert core.current == ours and core.max_term == MAX_TERM
     (kept,) = announcements(core.handle(Tick(3.1)))  # still re-announced
     assert kept == ours
 
@@ -426,7 +452,8 @@ def test_an_edge_that_cannot_be_folded_is_left_out_not_the_whole_team() -> None:
 
 
 def test_beyond_the_largest_team_robots_sending_edges_come_first() -> None:
-    core = CoordinatorCore(CoordinatorConfig(team="t", candidate_id="c"))  # not elected
+    # not elected; tokens count at once (the ranking, not the settled start, is tested here)
+    core = CoordinatorCore(CoordinatorConfig(team="t", candidate_id="c", join_grace_s=0.0))
     core.handle(RobotsChanged(frozenset({"a", "b"}), 0.0))
     core.handle(EdgesReceived(edges("a", 1, b=0.02), 0.0))
     core.handle(EdgesReceived(edges("b", 1, a=0.02), 0.0))

@@ -53,6 +53,7 @@ from protocol.messages import (
     MAX_ABS_STAMP_S,
     MAX_ANGLE_STD_RAD,
     MAX_EPOCH,
+    MAX_TERM,
     MAX_HOPS,
     MAX_SEQ,
     ControlGraphMessage,
@@ -433,10 +434,11 @@ def test_the_coordinator_survives_any_valid_input(
 
 
 def announcement(
-    coordinator: str, epoch: int, members: Sequence[str] = ("1", "2")
+    coordinator: str, epoch: int, members: Sequence[str] = ("1", "2"), term: int = 0
 ) -> ControlGraphMessage:
     anchor = members[0]
     return ControlGraphMessage(
+        term=term,
         epoch=epoch,
         coordinator=coordinator,
         anchor=anchor,
@@ -519,9 +521,15 @@ def test_attack_a_forged_top_epoch_from_an_id_that_never_runs_changes_no_epoch()
 def test_attack_a_forged_top_epoch_in_the_coordinators_name_does_not_crash_it() -> None:
     (core,) = candidates(["1"]).values()
     (ours,) = published(core.handle(Tick(0.5)))
-    out = core.handle(ControlGraphSeen(announcement("1", MAX_EPOCH, ("2", "1")), 1.0))
-    out += core.handle(Tick(1.1)) + core.handle(Tick(2.0))
-    assert [m.epoch for m in published(out)] == [ours.epoch]  # keeps announcing its graph
+    # The top epoch of our own term: outbid in a new term.
+    out = core.handle(ControlGraphSeen(announcement("1", MAX_EPOCH, ("2", "1"), ours.term), 1.0))
+    (outbid,) = published(out + core.handle(Tick(1.1)))
+    assert outbid.order() > ours.order() and outbid.anchor == ours.anchor
+    # The top fence there is: nothing can outbid it; say so and keep announcing our graph.
+    top = announcement("1", MAX_EPOCH, ("2", "1"), MAX_TERM)
+    out = core.handle(ControlGraphSeen(top, 1.5))
+    out += core.handle(Tick(1.6)) + core.handle(Tick(2.7))
+    assert [m.version for m in published(out)] == [outbid.version]
     assert any(isinstance(c, LogLine) and c.level == "error" for c in out)
 
 

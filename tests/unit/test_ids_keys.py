@@ -7,6 +7,8 @@ from protocol.keys import (
     InvalidChunkError,
     alive_robot_key,
     control_graph_key,
+    control_graph_wildcard,
+    parse_control_graph_key,
     parse_robot_key,
     robot_key,
     validate_chunk,
@@ -27,7 +29,11 @@ def test_invalid_chunks_are_rejected(bad: str) -> None:
 
 def test_keys_follow_the_documented_layout() -> None:
     assert robot_key("demo", "7", "edges") == "ctrlgraph/demo/robot/7/edges"
-    assert control_graph_key("demo") == "ctrlgraph/demo/control_graph"
+    assert control_graph_key("demo", "1") == "ctrlgraph/demo/control_graph/1"
+    assert control_graph_wildcard("demo") == "ctrlgraph/demo/control_graph/*"
+    assert parse_control_graph_key("demo", "ctrlgraph/demo/control_graph/c7") == "c7"
+    assert parse_control_graph_key("demo", "ctrlgraph/demo/control_graph") is None
+    assert parse_control_graph_key("other", "ctrlgraph/demo/control_graph/1") is None
     assert alive_robot_key("demo", "r1") == "ctrlgraph/demo/alive/robot/r1"
     assert parse_robot_key("demo", "ctrlgraph/demo/robot/7/pose") == ("7", "pose")
     assert parse_robot_key("demo", "ctrlgraph/other/robot/7/pose") is None

@@ -290,7 +290,7 @@ async def test_oversized_payloads_are_rejected_before_decoding(
     hostile = MemoryTransport(network)
     hostile.publish(keys.robot_key(TEAM, "5", "detections"), b"\x00" * (512 * 1024 + 1))
     hostile.publish(keys.robot_key(TEAM, "7", "edges"), b"\x00" * (TOPIC_MAX_BYTES["edges"] + 1))
-    hostile.publish(keys.control_graph_key(TEAM), b"\x00" * (2 * 1024 * 1024 + 1))
+    hostile.publish(keys.control_graph_key(TEAM, "1"), b"\x00" * (2 * 1024 * 1024 + 1))
     await settle()
     assert decoded == []
     assert node.rejections.by_kind["payload"] == 3
@@ -305,7 +305,7 @@ async def test_the_tick_logs_one_summary_line_per_period(caplog: pytest.LogCaptu
     hostile = MemoryTransport(network)
     with caplog.at_level(logging.WARNING):
         for n in range(20_000):
-            hostile.publish(keys.control_graph_key(TEAM), bytes([0x81, 0xA1, 0x76, n % 100]))
+            hostile.publish(keys.control_graph_key(TEAM, "1"), bytes([0x81, 0xA1, 0x76, n % 100]))
         await settle()
         for _ in range(int(SUMMARY_S * 2.5 / node.tick_s)):
             clock.set(clock.now() + node.tick_s)

@@ -123,7 +123,9 @@ async def test_announcements_from_others_or_with_old_epochs_are_ignored(example)
         stamp=0.0,
     )
     for message in (forged, old):
-        team.world_transport.publish(keys.control_graph_key(team.name), encode(message))
+        team.world_transport.publish(
+            keys.control_graph_key(team.name, message.coordinator), encode(message)
+        )
         await settle()
     assert team.graph_of("3") == current
 
@@ -141,7 +143,7 @@ async def test_malformed_payloads_are_counted_dropped_and_change_nothing(example
         (keys.robot_key(team.name, "9", "pose"), good_pose),  # body robot 2 on robot 9's key
         (keys.robot_key(team.name, "2", "pose"), good_pose.replace(b"aligned", b"alignex")),
         (keys.robot_key(team.name, "2", "edges"), good_pose),  # a pose where edges belong
-        (keys.control_graph_key(team.name), b"\x93\x01\x02\x03"),
+        (keys.control_graph_key(team.name, "1"), b"\x93\x01\x02\x03"),
         (keys.robot_key(team.name, "3", "detections"), b"{}"),
     ]
     for key, payload in bad:
