@@ -54,7 +54,8 @@ _TIE_ATOL = 1e-12
 _PRUNE_MIN_CANDIDATES = 48
 # Below this many (vertices x candidates) all candidates are searched in one batched call.
 _EXHAUSTIVE_MAX_WORK = 40_000
-_PIVOTS = 6  # reverse pivot searches for the mean criterion
+_PIVOTS = 12  # reverse pivot searches for the mean criterion
+_REGIONS = 16  # member regions of the regional bounds (mean)
 _MAX_PIVOTS = 12  # more for max: the farthest pivot bounds an eccentricity directly
 _STORED_ROWS = 32  # full search rows kept for pointwise bounds (32 * K floats)
 # Pointwise bound stages: the 2 stored rows nearest the candidate, the reverse pivots (0), then
@@ -251,10 +252,12 @@ def _prune_component(
     pivot_count = min(_PIVOTS if criterion == "mean" else _MAX_PIVOTS, len(robots))
     pivots: list[int] = [int(robots[0])]
     columns: list[FloatArray] = []
+    to_pivots: list[FloatArray] = []
     nearest = np.full(len(robots), np.inf)
     while True:
         column = search.reverse_distances([pivots[-1]])[0]
         columns.append(column[robots])
+        to_pivots.append(column[members])
         lower = np.maximum(lower, _reverse_bounds(column, robots, members, criterion))
         estimate += column[members]
         nearest = np.minimum(nearest, column[robots])
@@ -263,13 +266,16 @@ def _prune_component(
             break
         pivots.append(int(robots[far]))
     pivot_block = np.vstack(columns)  # d(i, t): pivots x robots
+    if criterion == "mean":
+        lower = np.maximum(lower, _regional_bounds(np.vstack(to_pivots), pivot_block))
     # Ordering key: the bound, or (for mean) the pivot estimate of the total when larger.
     priority = (
         lower if criterion == "max" else np.maximum(lower, estimate * (len(robots) / len(pivots)))
     )
     stored = np.empty((_STORED_ROWS, len(robots)))  # d(w, i) of recent full searches w
     stored_count = searched = 0
-    done = np.zeros(m, dtype=np.bool_)
+    done = np.zeros(m, dtype=np.bool_)  # popped: searched or pruned by its pointwise bound
+    closed = np.zeros(m, dtype=np.bool_)  # beyond the cut: pruned without being popped
     # A lazy heap: bounds only grow, so a popped key that is stale is pushed back re-keyed, and
     # the member popped with a current key is the true minimum (no rebuild after a search).
     heap = _order(priority, lower, done)
@@ -302,16 +308,68 @@ def _prune_component(
         total, largest = float(values.sum()), float(values.max())
         stats[v] = CandidateStats(reach_count, total, largest)
         incumbent.offer(total, largest)
-        open_ = np.flatnonzero(~done)  # finished members need no bound any more
+        # Members already beyond the cut stay beyond it (bounds only grow, the cut only
+        # shrinks): they are settled as pruned and need no more bounds.
+        closed |= lower > incumbent.cut
+        open_ = np.flatnonzero(~(done | closed))
         lower[open_] = np.maximum(
             lower[open_], _forward_bounds(row, robots, members[open_], criterion)
         )
         stored[searched % _STORED_ROWS] = values  # a ring: the oldest row goes first
         searched += 1
         stored_count = min(searched, _STORED_ROWS)
-    for position in np.flatnonzero(~done).tolist():
+    for position in np.flatnonzero(~done).tolist():  # pruned without a search
         v = int(members[position])
         stats[v] = CandidateStats(reach_count, lower_bound=float(lower[position]))
+
+
+def _regions(embed: FloatArray) -> tuple[list[int], IntArray]:
+    """Up to :data:`_REGIONS` representative members and each member's region.
+
+    Farthest-point sampling in L-infinity over ``embed`` (one row per member: its distances to
+    the pivots), starting at the member nearest to all pivots; each member belongs to the
+    nearest representative. Deterministic.
+    """
+    reps = [int(np.argmin(embed.sum(axis=1)))]
+    gap = np.abs(embed - embed[reps[0]]).max(axis=1)
+    region = np.zeros(len(embed), dtype=np.int64)
+    while len(reps) < _REGIONS:
+        far = int(np.argmax(gap))
+        if not gap[far] > 0.0:
+            break
+        reps.append(far)
+        distance = np.abs(embed - embed[far]).max(axis=1)
+        closer = distance < gap
+        region[closer] = len(reps) - 1
+        gap = np.where(closer, distance, gap)
+    return reps, region
+
+
+def _regional_bounds(to_pivot: FloatArray, robot_to_pivot: FloatArray) -> FloatArray:
+    """Pivot lower bounds on ``S_v`` for every member at once (mean criterion).
+
+    For *any* assignment ``t(i)`` of robots to pivots, ``S_v >= sum_i max(0, d(v, t(i)) -
+    d(i, t(i)))``, because ``d(v, i) >= d(v, t) - d(i, t)`` for every ``t`` and ``d >= 0``.
+    Grouped by pivot, each group's sum for all members at once is one ``searchsorted`` over
+    sorted prefix sums. The best assignment depends on where ``v`` is, so the members are split
+    into regions (:func:`_regions`) and each region assigns every robot the pivot that bounds
+    it best at the region's representative: close to the per-robot maximum over pivots for the
+    members of the region, at a fraction of its cost (it settles most members of a large team
+    without a per-member bound). ``to_pivot[t, a] = d(member a, pivot t)``,
+    ``robot_to_pivot[t, i] = d(robot i, pivot t)``.
+    """
+    reps, region = _regions(np.ascontiguousarray(to_pivot.T))
+    bound = np.zeros(to_pivot.shape[1])
+    for r, rep in enumerate(reps):
+        chosen = np.flatnonzero(region == r)
+        owner = np.argmax(to_pivot[:, rep, None] - robot_to_pivot, axis=0)
+        for t in np.unique(owner).tolist():
+            values = np.sort(robot_to_pivot[t, owner == t])
+            prefix = np.concatenate(([0.0], np.cumsum(values)))
+            x = to_pivot[t, chosen]
+            k = np.searchsorted(values, x, side="left")
+            bound[chosen] += k * x - prefix[k]
+    return bound
 
 
 def _pointwise_bound(
@@ -326,23 +384,20 @@ def _pointwise_bound(
     pruned after the first, cheap one.
     """
     to_v = stored[:, pv]
-    ranked = np.argsort(to_v, kind="stable").tolist()
+    ranked = np.argsort(to_v, kind="stable")
     pointwise = np.zeros(stored.shape[1])
-    scratch = np.empty(stored.shape[1])
     bound = 0.0
     done = 0
     for stage in _POINTWISE_STAGES:
-        if stage == 0:  # the reverse pivots
-            for t in range(pivot_block.shape[0]):
-                np.subtract(pivot_block[t, pv], pivot_block[t], out=scratch)
-                np.maximum(pointwise, scratch, out=pointwise)
+        if stage == 0:  # the reverse pivots, one block
+            block = pivot_block[:, pv, None] - pivot_block
         elif done < len(ranked):
-            for w in ranked[done:stage]:
-                np.subtract(stored[w], to_v[w], out=scratch)
-                np.maximum(pointwise, scratch, out=pointwise)
+            chosen = ranked[done:stage]
+            block = stored[chosen] - to_v[chosen, None]
             done = stage
         else:
             continue
+        np.maximum(pointwise, block.max(axis=0), out=pointwise)
         bound = float(pointwise.sum()) if criterion == "mean" else float(pointwise.max())
         if bound > cut:
             break

@@ -94,3 +94,24 @@ def test_pointwise_stages_do_not_change_the_anchor(
     monkeypatch.setattr(anchor, "_EXHAUSTIVE_MAX_WORK", 0)
     monkeypatch.setattr(anchor, "_POINTWISE_STAGES", stages)
     assert select_primary(graph, "mean").anchor == expected
+
+
+@pytest.mark.parametrize(("seed", "omni_fraction", "regions"), [(11, 1.0, 16), (12, 0.5, 5)])
+def test_regional_bounds_are_lower_bounds_of_every_member(
+    seed: int, omni_fraction: float, regions: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Any assignment of robots to pivots bounds every member's total from below."""
+    monkeypatch.setattr(anchor, "_REGIONS", regions)
+    graph = _team(300, seed, omni_fraction=omni_fraction, integer=seed % 2 == 0)
+    matrix = csr_matrix((graph.weight, (graph.src, graph.dst)), shape=(graph.n, graph.n))
+    dist = dijkstra(matrix, directed=True)
+    reach = np.isfinite(dist).sum(axis=1)
+    robots = np.flatnonzero(np.isfinite(dist[int(np.argmax(reach))]))
+    members = np.flatnonzero(np.isfinite(dist[:, robots]).all(axis=1))  # they reach them all
+    pivots = robots[:: max(1, len(robots) // 9)][:9]
+    to_pivot = dist[members][:, pivots].T  # d(member, t)
+    robot_to_pivot = dist[robots][:, pivots].T  # d(robot, t), inf when t is out of its reach
+    bound = anchor._regional_bounds(np.ascontiguousarray(to_pivot), robot_to_pivot)
+    total = dist[members][:, robots].sum(axis=1)
+    assert np.all(bound <= total * (1 + 1e-12) + 1e-12)
+    assert bound.max() > 0.0
