@@ -40,7 +40,7 @@ import datetime
 import ipaddress
 import json
 import os
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -288,17 +288,12 @@ def write_key_and_cert(directory: Path, stem: str, key: Any, cert: Any) -> None:
 
 
 def _control_graph_key(team: str, candidate_id: str) -> str:
-    """The key a candidate announces its control graph on.
+    """The key candidate ``candidate_id`` announces on: its own, so the rules can tell them apart.
 
-    The per-coordinator key ``ctrlgraph/<team>/control_graph/<id>`` when :mod:`protocol.keys`
-    builds one; the protocol's older single ``control_graph`` key otherwise (where any robot
-    may announce: the hole that per-coordinator keys close).
+    Followers take a graph only from the key of the coordinator it names, and only while that
+    coordinator is elected (docs/protocol.md); the rules let a robot put only on its own.
     """
-    build: Callable[..., str] = keys.control_graph_key
-    try:
-        return build(team, candidate_id)
-    except TypeError:
-        return build(team)
+    return keys.control_graph_key(team, candidate_id)
 
 
 def access_control(team: SecureTeam) -> dict[str, Any]:
