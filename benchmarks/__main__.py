@@ -9,6 +9,7 @@ BENCHMARKS = {
     "anchor": "benchmarks.anchor",
     "chaos": "benchmarks.chaos",
     "fuzz": "benchmarks.fuzz",
+    "ingest": "benchmarks.ingest",
     "ros2": "benchmarks.ros2",
     "runtime": "benchmarks.runtime",
     "scale": "benchmarks.scale",
