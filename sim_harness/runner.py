@@ -56,6 +56,7 @@ class SimOptions:
     rtf: float = 1.0
     rate_hz: float = 10.0
     lease_ms: int = 1000
+    zenoh_config: str | None = None  # --config: a zenoh JSON5 file for every session
     warmup_timeout_s: float = 60.0
     settle_s: float = 1.0
     coordinator: CoordinatorConfig = field(
@@ -136,6 +137,7 @@ class _Trial:
                 listen=(endpoint,),
                 multicast_scouting=False,
                 lease_ms=self.options.lease_ms,
+                config_file=self.options.zenoh_config,
             )
         )
         observer = TeamObserver(transport, self.team, on_message=self._on_message)
@@ -145,6 +147,7 @@ class _Trial:
             connect=(endpoint,),
             listen=() if router else ("tcp/127.0.0.1:0",),
             lease_ms=self.options.lease_ms,
+            config_file=self.options.zenoh_config,
         )
         for robot in self.world.robots:
             coordinator = dataclasses.replace(

@@ -149,6 +149,7 @@ async def _run(args: argparse.Namespace) -> int:
         rate_hz=args.rate,
         coordinator=coordinator,
         topology=args.topology,
+        zenoh_config=args.config,
         ros2=args.ros2,
     )
     target = rerun_target(args)
@@ -280,6 +281,14 @@ def add_commands(commands: Any) -> None:
         help="how long one failure lasts, simulated seconds (default 1)",
     )
     sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument(
+        "-c",
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="a zenoh JSON5 config for this process's session and every agent's "
+        "(the loopback tcp endpoints are inserted into it)",
+    )
     sim.add_argument(
         "--rtf", type=positive_float, default=1.0, help="real-time factor (2 = twice as fast)"
     )
