@@ -250,3 +250,67 @@ def test_a_tls_only_config_without_a_listen_flag_listens_on_tls(tmp_path: Path) 
     only_udp = write(tmp_path / "udp.json5", "{ transport: { link: { protocols: ['udp'] } } }")
     with pytest.raises(TransportError, match="give a listen endpoint"):
         ZenohOptions(config_file=only_udp).to_config()
+
+
+# -- ctrlgraph up --secure: the plan, and careless command lines ------------------------------
+
+
+def flag(command: tuple[str, ...], name: str) -> list[str]:
+    return [command[i + 1] for i, word in enumerate(command) if word == name]
+
+
+def test_up_secure_runs_every_process_on_its_own_principal_over_tls(tmp_path: Path) -> None:
+    from coordinator.teamfile import load_team_file
+    from ctrlgraph.cli import build_parser
+    from ctrlgraph.cli.team import plan_up
+
+    team_file = EXAMPLES / "line3.json"
+    out = tmp_path / "d"
+    init_team(out, load_team_file(team_file).name, ["1", "2", "3"])
+    args = build_parser("up").parse_args(["up", str(team_file), "--secure", str(out)])
+    plan = plan_up(args, load_team_file(team_file), seed_endpoint="tls/127.0.0.1:7000")
+    assert [label for label, _ in plan.commands] == ["world", "1", "2", "3"]
+    for label, command in plan.commands:
+        assert flag(command, "--config") == [str(out / f"{label}.json5")]
+        assert flag(command, "--listen") == ["tls/127.0.0.1:0"]
+        assert flag(command, "--connect") == ["tls/127.0.0.1:7000"]
+    assert plan.observer.config_file == str(out / "observer.json5")
+    assert plan.observer.listen == ("tls/127.0.0.1:7000",)
+    # without --secure: plain tcp, no config; with --config: that file everywhere
+    plain = plan_up(
+        build_parser("up").parse_args(["up", str(team_file), "--config", "z.json5"]),
+        load_team_file(team_file),
+        seed_endpoint="tcp/127.0.0.1:7000",
+    )
+    for _, command in plain.commands:
+        assert flag(command, "--config") == ["z.json5"]
+        assert flag(command, "--listen") == ["tcp/127.0.0.1:0"]
+    assert plain.observer.config_file == "z.json5"
+
+
+@pytest.mark.parametrize(
+    ("setup", "extra", "message"),
+    [
+        ("none", [], "not a team directory"),
+        ("other-team", [], "made for team 'other'"),
+        ("no-world", [], "no certificate for world"),
+        ("ok", ["--listen", "tcp/127.0.0.1:0"], "TLS only"),
+        ("ok", ["--seed-endpoint", "tcp/127.0.0.1:7447"], "TLS only"),
+        ("ok", ["--robots", "1,2", "--no-world", "--ros2"], "ROS 2"),
+    ],
+)
+def test_careless_up_secure_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], setup: str, extra: list[str], message: str
+) -> None:
+    from coordinator.teamfile import load_team_file
+
+    team_file = EXAMPLES / "line3.json"
+    name = load_team_file(team_file).name
+    out = tmp_path / "d"
+    if setup != "none":
+        team = "other" if setup == "other-team" else name
+        init_team(out, team, ["1", "2", "3"], world=setup != "no-world")
+    status = main(["up", str(team_file), "--secure", str(out), *extra])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err, err
