@@ -1,6 +1,6 @@
 """Reaction time of a running team: 20 real agent processes on this machine.
 
-    ./run bench runtime [--agents 20] [--changes 50]
+    ./run bench runtime [--agents 20] [--changes 50] [--tls]
 
 The benchmark process plays the world (10 Hz detections for every robot) and watches the team
 over Zenoh. Twenty robots stand in a chain, each sensing its neighbours; the anchor is in the
@@ -15,14 +15,21 @@ Appearing edges are reported at once by the agent; a disappearing edge is only n
 agent's detection timeout (0.6 s by default: six missed frames at 10 Hz), reported separately.
 Then agent CPU (share of one core) and RSS at steady state, from /proc. The named baseline for
 the ratios is the target of issue 3: (a) p95 < 100 ms, (b) p95 < 300 ms, CPU < 5 % of a core.
+
+``--tls`` runs the same team secured as ``ctrlgraph up --secure`` does (docs/security.md): a
+team directory from ``ctrlgraph secure init`` in a temporary folder, every agent on its own
+principal's config (mutual TLS and the access-control rules) over ``tls/`` endpoints, and the
+benchmark process on the ``world`` principal (it plays every robot's perception).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import os
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -96,8 +103,20 @@ def _percentile(values: list[float], q: float) -> float:
 async def _run(args: argparse.Namespace) -> int:
     team = f"bench{os.getpid()}"
     world = ChainWorld(args.agents)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    transport = await open_transport(ZenohOptions(listen=(endpoint,), multicast_scouting=False))
+    folder = tempfile.TemporaryDirectory(prefix="ctrlgraph-bench-") if args.tls else None
+
+    def config(principal: str) -> str | None:
+        return None if folder is None else str(Path(folder.name) / "team" / f"{principal}.json5")
+
+    if folder is not None:
+        from ctrlgraph.runtime.security import init_team
+
+        init_team(Path(folder.name) / "team", team, world.robots, observers=())
+    protocol = "tls" if args.tls else "tcp"
+    endpoint = f"{protocol}/127.0.0.1:{free_port()}"
+    transport = await open_transport(
+        ZenohOptions(listen=(endpoint,), multicast_scouting=False, config_file=config("world"))
+    )
     arrivals: dict[tuple[str, int], float] = {}
     graphs: dict[int, tuple[float, object]] = {}
 
@@ -112,10 +131,11 @@ async def _run(args: argparse.Namespace) -> int:
     observer = TeamObserver(transport, team, on_message=on_message)
     observer.start()
     agents = []
-    agents_zenoh = ZenohOptions(connect=(endpoint,), listen=("tcp/127.0.0.1:0",))
+    agents_zenoh = ZenohOptions(connect=(endpoint,), listen=(f"{protocol}/127.0.0.1:0",))
     for robot in world.robots:
         coordinator = CoordinatorConfig(team=team, candidate_id=robot)
-        command = agent_command(team, robot, zenoh=agents_zenoh, coordinator=coordinator)
+        zenoh = dataclasses.replace(agents_zenoh, config_file=config(robot))
+        command = agent_command(team, robot, zenoh=zenoh, coordinator=coordinator)
         agents.append(spawn(command))
     period = 1.0 / args.rate
     stop = asyncio.Event()
@@ -204,8 +224,14 @@ async def _run(args: argparse.Namespace) -> int:
         terminate(agents)
         observer.close()
         await transport.close()
+        if folder is not None:
+            folder.cleanup()
     print()
-    print(f"{args.agents} agents, {args.rate:.0f} Hz detections, {args.changes} changes each way")
+    over = "mutual TLS + access control" if args.tls else "tcp"
+    print(
+        f"{args.agents} agents, {args.rate:.0f} Hz detections, {args.changes} changes each way, "
+        f"over {over}"
+    )
     for label, rows in results.items():
         a = [r[0] for r in rows]
         b = [r[1] for r in rows]
@@ -242,6 +268,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--changes", type=int, default=50)
     parser.add_argument("--rate", type=float, default=10.0)
     parser.add_argument("--profile", default=None, help="cProfile one agent into this file")
+    parser.add_argument(
+        "--tls", action="store_true", help="every process on its own principal's TLS config"
+    )
     return asyncio.run(_run(parser.parse_args(argv)))
 
 
