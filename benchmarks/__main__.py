@@ -15,6 +15,7 @@ BENCHMARKS = {
     "scale": "benchmarks.scale",
     "select_process": "benchmarks.select_process",
     "select_whole": "benchmarks.select_whole",
+    "settle": "benchmarks.settle",
 }
 
 
