@@ -1,7 +1,7 @@
 """A chaos run: a team under a seeded schedule of real faults, checked by an independent observer.
 
     ./run bench chaos [--robots 10] [--duration 180] [--seed 1] [--json out/chaos.json]
-                      [--episodes N] [--lease-ms 1000]
+                      [--episodes N] [--lease-ms 1000] [--code REV] [--out DIR]
 
 Every robot's agent runs in its own Linux network namespace (``tests/netlab.py``: one router
 namespace joins them all), the simulated world and the observer in one more. The team is a ring
@@ -20,9 +20,15 @@ fresh random order every round, so a short run meets each type:
   moment its first graph without that robot is heard; restart both 1-4 s later;
 - ``stop``: SIGSTOP an agent (the coordinator half of the time) for 0.5-3 s -- mostly past the
   lease -- then SIGCONT;
-- ``partition``: split the robots in two random groups (``prohibit`` routes both ways; the world
-  and the observer still reach both) for 3-8 s, then heal;
-- ``loss``: 20-40 % packet loss (and 0-100 ms delay) on one or two robots' links for 3-8 s.
+- ``partition``: split the robots in two random groups, one robot alone at times (``prohibit``
+  routes both ways; the world and the observer still reach both) for 3-8 s, then heal;
+- ``loss``: 20-40 % packet loss (and 0-100 ms delay) on one or two robots' links for 3-8 s,
+  with ``tc netem``; where the kernel has no netem qdisc (this machine: "Specified qdisc kind is
+  unknown"), the link is blackholed (``NetLab.blackhole``) for each 0.2 s burst with that
+  probability instead -- loss in bursts, as a fading radio, and no added delay.
+
+Run ``--code REV`` to run the team from ``git archive REV`` (the observer is the same), e.g. the
+protocol before and after a change.
 
 After each action the driver tells the observer (``benchmarks/chaos_observer.py``, stock Zenoh +
 msgpack only) which robots should be alive, the partition and the lossy links; the observer
@@ -195,7 +201,7 @@ class ObserverLink:
         return summary
 
 
-BURST_S = 0.1
+BURST_S = 0.2
 
 
 class Flapper:
@@ -461,7 +467,7 @@ class Chaos:
         elif fault == "partition":
             robots = list(self.ids)
             rng.shuffle(robots)
-            cut = rng.randint(2, max(2, len(robots) - 2))
+            cut = rng.randint(1, len(robots) - 1)  # one robot alone, too
             side_a = sorted(robots[:cut], key=natural)
             side_b = sorted(robots[cut:], key=natural)
             hold = self.hold(3.0, 8.0)
@@ -513,8 +519,10 @@ class Chaos:
             self.config.realign_deadline_s,
             start,
         )
+        # After the fault (for double_kill: after its second kill, the coordinator's).
+        last_inject = f"{number}:inject2" if fault == "double_kill" else inject
         for line in obs.lines[start:]:
-            if line.get("type") == "realigned" and line.get("mark") == inject:
+            if line.get("type") == "realigned" and line.get("mark") == last_inject:
                 record["realign_after_fault_s"] = line.get("after_s")
         record["realign_after_end_s"] = None if got is None else got.get("after_s")
         rejoined: dict[str, float | None] = {}
@@ -781,7 +789,10 @@ def print_report(result: dict[str, Any]) -> None:
             f"{len(obs['per_coordinator_backwards'])}x, elected coordinator's announcement refused "
             f"{obs['elected_refused_announcements']}x"
         )
-    print(f"violations: {len(result['violations'])}, suspects: {len(result['suspects'])}")
+    suspects: dict[str, int] = {}
+    for line in result["suspects"]:
+        suspects[line["invariant"]] = suspects.get(line["invariant"], 0) + 1
+    print(f"violations: {len(result['violations'])}, suspects (not asserted): {suspects or 0}")
     for line in result["violations"][:20]:
         print("  " + json.dumps(line)[:400])
 

@@ -24,7 +24,9 @@ what the team should look like now: ``{"alive": [...], "partition": [[...], [...
   acceptance rule for longer than the lease + 2 s), ``no-rejoin`` (a restarted or resumed robot
   not aligned within the deadline);
 - ``{"type": "suspect", ...}`` the same about a robot or parent on a lossy link (the observer
-  cannot tell its own lost keep-alives from a dead peer there);
+  cannot tell its own lost keep-alives from a dead peer there), and ``unaligned-parent``: a robot
+  ``aligned`` through a live parent whose own poses have not been ``aligned`` for longer than
+  the lease + 1 s (reported, not asserted: the protocol makes a child stale when its parent is);
 - ``{"type": "realigned", "mark": NAME, "after_s": x}`` the first time after a mark that the team
   is re-aligned (every expected robot publishing fresh ``aligned`` poses; without a partition all
   under the graph the election rule follows, whose members are exactly the expected robots; with
@@ -129,6 +131,7 @@ class Observer:
     absent_since: dict[str, float] = field(default_factory=dict)
     coordinators: set[str] = field(default_factory=set)
     poses: dict[str, PoseSeen] = field(default_factory=dict)
+    unaligned_since: dict[str, float] = field(default_factory=dict)
     pose_max: dict[str, tuple[int, int]] = field(default_factory=dict)
     identities: dict[tuple[Any, ...], Graph] = field(default_factory=dict)
     latest_from: dict[str, Graph] = field(default_factory=dict)
@@ -316,6 +319,10 @@ class Observer:
             return
         self.bump("poses")
         self.poses[robot] = PoseSeen(now, state, parent, frame, term, epoch)
+        if state == "aligned":
+            self.unaligned_since.pop(robot, None)
+        else:
+            self.unaligned_since.setdefault(robot, now)
         # (2) the graphs a robot follows never go backwards (within one process).
         fence = (term, epoch)
         top = self.pose_max.get(robot)
@@ -338,6 +345,19 @@ class Observer:
             return
         # (3) aligned through a dead parent, or one across the partition.
         lossy = self.is_lossy(parent, now) or self.is_lossy(robot, now)
+        # Reported, not asserted: aligned through a live parent that is not aligned itself.
+        parent_unaligned = self.unaligned_since.get(parent)
+        if parent_unaligned is not None and now - parent_unaligned > self.lease_s + 1.0:
+            self.violation(
+                "unaligned-parent",
+                (robot, parent, parent_unaligned),
+                now,
+                robot=robot,
+                parent=parent,
+                parent_unaligned_for_s=round(now - parent_unaligned, 2),
+                parent_state=self.poses[parent].state if parent in self.poses else None,
+                lossy=True,
+            )
         gone = self.absent_since.get(parent)
         if parent not in self.robots_live and gone is not None and now - gone > self.lease_s + 1:
             self.violation(
@@ -380,6 +400,7 @@ class Observer:
         for robot in command.get("restarted", []):
             self.pose_max.pop(robot, None)
             self.poses.pop(robot, None)
+            self.unaligned_since.pop(robot, None)
             self.rejoin_due[robot] = now
         for robot in command.get("resumed", []):
             self.rejoin_due[robot] = now
@@ -474,6 +495,10 @@ class Observer:
                 key=natural_key,
             ),
             "realigned": self.realigned(now),
+            "poses": {
+                r: [p.state, p.parent, p.term, p.epoch, round(now - p.t, 2)]
+                for r, p in sorted(self.poses.items())
+            },
         }
 
     def summary(self, now: float) -> dict[str, Any]:
