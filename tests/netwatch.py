@@ -36,6 +36,7 @@ async def main(argv: list[str]) -> int:
             announced.append(
                 {
                     "coordinator": message.coordinator,
+                    "term": message.term,
                     "epoch": message.epoch,
                     "anchor": message.anchor,
                     "frames": [[f.anchor, list(f.members)] for f in message.frames],
@@ -54,7 +55,12 @@ async def main(argv: list[str]) -> int:
             "candidates": sorted(view.candidates),
             "graph": None
             if graph is None
-            else {"coordinator": graph.coordinator, "epoch": graph.epoch, "anchor": graph.anchor},
+            else {
+                "coordinator": graph.coordinator,
+                "term": graph.term,
+                "epoch": graph.epoch,
+                "anchor": graph.anchor,
+            },
             "poses": {
                 r: [p.state, p.frame, p.epoch, p.parent, p.stamp] for r, p in view.poses.items()
             },

@@ -195,5 +195,5 @@ def test_a_partition_keeps_two_aligned_frames_and_heals_into_the_optimal_one(spl
     assert merged <= lease_s + 2.0, f"merged {merged:.1f} s after the heal"
     after = [g for line in watched.since(healed + merged) for g in line["announced"]]
     assert {g["coordinator"] for g in after} <= {"1"}, after
-    epochs = [g["epoch"] for g in after]
-    assert epochs == sorted(epochs), epochs  # one epoch line
+    fences = [(g["term"], g["epoch"]) for g in after]
+    assert fences == sorted(fences), fences  # one line of fences
