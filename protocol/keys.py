@@ -34,7 +34,7 @@ __all__ = [
 ]
 
 PREFIX = "ctrlgraph"
-ROBOT_TOPICS: tuple[str, ...] = ("detections", "edges", "pose")
+ROBOT_TOPICS: tuple[str, ...] = ("detections", "edges", "pose", "measurements")
 
 _FORBIDDEN = re.compile(r"[/*$?#\s\x00-\x1f\x7f]")
 

@@ -82,9 +82,12 @@ __all__ = [
     "FrameInfo",
     "GraphOrder",
     "LocalProtocolError",
+    "MeasurementReport",
+    "Measurements",
     "Message",
     "ParentLink",
     "Pose",
+    "PoseEstimator",
     "PoseState",
     "RemoteProtocolError",
     "decode",
@@ -160,6 +163,10 @@ _M = TypeVar("_M")
 PoseState = Literal["aligned", "waiting", "stale"]
 TargetKind = Literal["robot", "landmark"]
 POSE_STATES: tuple[str, ...] = ("aligned", "waiting", "stale")
+PoseEstimator = Literal["tree", "fused"]
+"""What a pose's position and covariance come from: the hop-by-hop ``tree`` (the thesis; the
+default, and what a v1 agent's pose, without the field, means) or the ``fused`` estimator."""
+POSE_ESTIMATORS: tuple[str, ...] = ("tree", "fused")
 
 
 class LocalProtocolError(ValueError):
@@ -606,6 +613,7 @@ class Pose(Message):
     state: PoseState
     stamp: float
     term: int = 0
+    estimator: PoseEstimator = "tree"
     kind: ClassVar[str] = "pose"
 
     @property
@@ -627,11 +635,15 @@ class Pose(Message):
             "state": self.state,
             "stamp": self.stamp,
             "term": self.term,
+            **({} if self.estimator == "tree" else {"estimator": self.estimator}),
         }
 
     @classmethod
     def from_body(cls, body: Mapping[str, Any], *, remote: bool = True) -> Pose:  # noqa: D102
         k = cls.kind
+        estimator = body.get("estimator", "tree")
+        if not isinstance(estimator, str) or estimator not in POSE_ESTIMATORS:
+            raise _fail(remote, f"{k}.estimator", f"unknown estimator {short_repr(estimator)}")
         state = _field(body, "state", k, remote)
         if not isinstance(state, str) or state not in POSE_STATES:
             raise _fail(remote, f"{k}.state", f"unknown state {short_repr(state)}")
@@ -663,6 +675,7 @@ class Pose(Message):
             state=state,
             stamp=_stamp(_field(body, "stamp", k, remote), f"{k}.stamp", remote),
             term=_integer(body.get("term", 0), f"{k}.term", remote, low=0, high=MAX_TERM),
+            estimator=estimator,
         )
 
 
@@ -821,8 +834,101 @@ class ControlGraphMessage(Message):
         return None
 
 
+@dataclass(frozen=True)
+class MeasurementReport:
+    """One of a robot's measurements for the fused estimator: ``target - robot``, compass frame.
+
+    ``offset`` (metres) and ``covariance`` (m^2, symmetric positive semi-definite) are the
+    filtered track of ``(target, config)``, known range bias removed when the agent corrects it.
+    """
+
+    target: str
+    config: str
+    offset: Vector
+    covariance: Matrix
+
+    def to_wire(self) -> dict[str, Any]:  # noqa: D102
+        return {
+            "target": self.target,
+            "config": self.config,
+            "offset": list(self.offset),
+            "covariance": [list(row) for row in self.covariance],
+        }
+
+    @staticmethod
+    def from_wire(item: Any, where: str, remote: bool) -> MeasurementReport:  # noqa: D102
+        data = _map(item, where, remote)
+        offset = _vector(_field(data, "offset", where, remote), f"{where}.offset", remote)
+        return MeasurementReport(
+            target=_identifier(_field(data, "target", where, remote), f"{where}.target", remote),
+            config=_name(_field(data, "config", where, remote), f"{where}.config", remote),
+            offset=offset,
+            covariance=_covariance(
+                _field(data, "covariance", where, remote),
+                len(offset),
+                f"{where}.covariance",
+                remote,
+            ),
+        )
+
+
+@dataclass(frozen=True)
+class Measurements(Message):
+    """A robot's measurements, for the fused estimator (docs/fusion.md); one set per round."""
+
+    robot: str
+    stamp: float
+    seq: int
+    measurements: tuple[MeasurementReport, ...] = ()
+    kind: ClassVar[str] = "measurements"
+
+    def body(self) -> dict[str, Any]:  # noqa: D102
+        return {
+            "robot": self.robot,
+            "stamp": self.stamp,
+            "seq": self.seq,
+            "measurements": [m.to_wire() for m in self.measurements],
+        }
+
+    @classmethod
+    def from_body(cls, body: Mapping[str, Any], *, remote: bool = True) -> Measurements:  # noqa: D102
+        k = cls.kind
+        robot = _identifier(_field(body, "robot", k, remote), f"{k}.robot", remote)
+        items = _list(
+            _field(body, "measurements", k, remote), f"{k}.measurements", remote, max_len=MAX_EDGES
+        )
+        measurements = tuple(
+            MeasurementReport.from_wire(item, f"{k}.measurements[{n}]", remote)
+            for n, item in enumerate(items)
+        )
+        seen: set[tuple[str, str]] = set()
+        dims = {len(m.offset) for m in measurements}
+        if len(dims) > 1:
+            raise _fail(remote, f"{k}.measurements", "offsets of different dimensions")
+        for m in measurements:
+            if m.target == robot:
+                raise _fail(
+                    remote, f"{k}.measurements", f"robot {short_repr(robot)} measures itself"
+                )
+            if (m.target, m.config) in seen:
+                raise _fail(
+                    remote,
+                    f"{k}.measurements",
+                    f"duplicate measurement of {short_repr(m.target)} ({short_repr(m.config)})",
+                )
+            seen.add((m.target, m.config))
+        seq = _integer(_field(body, "seq", k, remote), f"{k}.seq", remote, low=0, high=MAX_SEQ)
+        return _construct(
+            cls,
+            robot=robot,
+            stamp=_stamp(_field(body, "stamp", k, remote), f"{k}.stamp", remote),
+            seq=seq,
+            measurements=measurements,
+        )
+
+
 _KINDS: dict[str, type[Message]] = {
-    cls.kind: cls for cls in (Detections, Edges, Pose, ControlGraphMessage)
+    cls.kind: cls for cls in (Detections, Edges, Pose, ControlGraphMessage, Measurements)
 }
 
 
