@@ -11,9 +11,11 @@ it :class:`Event` objects and carries out the returned :class:`~protocol.command
   ``drift_threshold`` (relative), or a component appears or goes; checked at most every
   ``drift_min_interval_s`` -- and otherwise every ``edges_heartbeat_s``.
 - **Control graph.** It follows announcements through a :class:`~protocol.election.GraphFollower`,
-  the acceptance rule every peer shares: only from the coordinator it sees elected, only with an
-  epoch newer than the one it follows; an announcement from a candidate not (yet) elected is kept
-  aside and taken up if that candidate becomes the elected one.
+  the acceptance rule every peer shares: only from the coordinator it sees elected, only with a
+  greater fence ``(term, epoch, coordinator)`` than the one it follows; its poses carry the
+  graph's ``term`` and ``epoch``, and its edges the term it follows; an announcement from a
+  candidate not (yet) elected is kept aside and taken up if that candidate becomes the elected
+  one.
 - **Hop-by-hop alignment** (thesis section 4, Algorithm 1 made distributed). The frame's anchor
   publishes itself as the origin. Any other robot, once its local anchor has published an
   ``aligned`` pose for the current epoch in the same frame, computes
@@ -86,15 +88,25 @@ bounded: :data:`MAX_TRACKS` tracks (the least recently seen go first), the poses
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
-from agent.tracking import FloatArray, NeighbourTrack, rotate_to_north
+from agent.fusion import (
+    FusionConfig,
+    FusionNode,
+    FusionResult,
+    Measurement,
+    MeasurementSet,
+    correct_detection,
+)
+from agent.tracking import FloatArray, NeighbourTrack, chi_square_gate, rotate_to_north
 from coordinator.sensors import SENSORS, SensorModel
 from protocol import keys
 from protocol.commands import Command, LogLine, Publish
@@ -116,6 +128,8 @@ from protocol.messages import (
     EdgeReport,
     Edges,
     LocalProtocolError,
+    MeasurementReport,
+    Measurements,
     Pose,
     PoseState,
     encode,
@@ -131,8 +145,10 @@ __all__ = [
     "CoordinatorsChanged",
     "DetectionsReceived",
     "Estimate",
+    "EstimatorName",
     "Event",
     "Hold",
+    "MeasurementsReceived",
     "NoEstimate",
     "PoseReceived",
     "RobotsChanged",
@@ -146,6 +162,10 @@ message holds at most :data:`~protocol.messages.MAX_EDGES`. The least recently s
 MAX_POSES = 16
 """Most other robots whose latest pose is kept (the local anchor's is always among them)."""
 _MAX_UNKNOWN_CONFIGS = 64  # sensor configurations without a model that are warned about
+
+EstimatorName = Literal["tree", "fused"]
+"""``tree``: the thesis's hop-by-hop alignment through the local anchor; ``fused``: every
+monitoring measurement of the team (:mod:`agent.fusion`), the tree as bootstrap and fallback."""
 
 
 @dataclass(frozen=True)
@@ -175,6 +195,32 @@ class AgentConfig:
     track_reset_gap_s
         A detection further than this from its track's last one (on the perception's clock,
         either way) restarts the track instead of a Kalman step over the gap.
+    estimator
+        ``tree`` (the thesis) or ``fused`` (docs/fusion.md): with ``fused`` the agent publishes
+        its measurements every ``measurements_interval_s``, solves the team's measurements with
+        :class:`~agent.fusion.FusionNode` at each detection batch, and publishes the fused
+        position and covariance when it is connected to its frame's anchor through
+        measurements; otherwise (and before it has a tree estimate) it publishes the tree's.
+    correct_bias
+        Remove the known range bias of a sensor model that has one
+        (:attr:`~coordinator.sensors.SensorModel.knows_bias`) from each detection before its
+        track (:func:`~agent.fusion.correct_detection`); off by default, so that the thesis's
+        figures stay as they were.
+    gate_probability
+        Innovation gating: a detection whose innovation statistic exceeds the chi-square
+        quantile of this probability is not fused into its track (counted and logged every
+        ``gate_report_s`` at most); the fused estimator's measurement gate uses the same
+        probability. ``None`` (the default): no gate.
+    gate_reset_s
+        A track whose detections have all been rejected for this long (perception clock)
+        restarts from the detection: its target really moved.
+    fusion
+        The fused estimator's settings (its ``gate_probability`` is replaced by ours).
+    measurements_interval_s
+        With ``fused``: our measurements go out at most this often (one set per round of
+        detections otherwise; peers use a set for ``fusion.message_timeout_s``).
+    gate_report_s
+        Rejected detections are logged at most this often (one line with the counts).
     """
 
     team: str
@@ -192,6 +238,19 @@ class AgentConfig:
     accel_std: float = 0.3
     robot_type: str | None = None
     track_reset_gap_s: float = 10.0
+    estimator: EstimatorName = "tree"
+    correct_bias: bool = False
+    gate_probability: float | None = None
+    gate_reset_s: float = 2.0
+    gate_report_s: float = 10.0
+    measurements_interval_s: float = 0.15
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    def __post_init__(self) -> None:
+        if self.estimator not in ("tree", "fused"):
+            raise ValueError(f"estimator must be 'tree' or 'fused', got {self.estimator!r}")
+        if self.gate_probability is not None and not 0.0 < self.gate_probability < 1.0:
+            raise ValueError(f"gate_probability must be in (0, 1), got {self.gate_probability}")
 
 
 # -- events -----------------------------------------------------------------------------------
@@ -214,6 +273,14 @@ class PoseReceived:
 
 
 @dataclass(frozen=True)
+class MeasurementsReceived:
+    """Another robot's measurements (the fused estimator's input; ignored by ``tree``)."""
+
+    message: Measurements
+    now: float
+
+
+@dataclass(frozen=True)
 class ControlGraphReceived:
     """An announcement from some coordinator (filtered by the acceptance rule)."""
 
@@ -225,6 +292,7 @@ Event = (
     Tick
     | DetectionsReceived
     | PoseReceived
+    | MeasurementsReceived
     | ControlGraphReceived
     | RobotsChanged
     | CoordinatorsChanged
@@ -293,6 +361,9 @@ class Estimate:
         The position in the frame and its covariance.
     hops
         Local-anchor hops to the frame's anchor.
+    fused
+        Whether the position and covariance are the fused estimator's (the tree's otherwise;
+        the state, frame, local anchor and hops are the tree's either way).
     """
 
     state: AlignmentState
@@ -302,6 +373,8 @@ class Estimate:
     position_m: FloatArray
     covariance_m2: FloatArray
     hops: int
+    fused: bool = False
+    term: int = 0
 
 
 @dataclass(frozen=True)
@@ -385,6 +458,42 @@ def _out_of_range(position: FloatArray, covariance: FloatArray) -> str | None:
     return None
 
 
+def measurements_message(measurements: MeasurementSet) -> Measurements:
+    """The wire form of our measurement set (cut to :data:`~protocol.messages.MAX_EDGES`)."""
+    return Measurements(
+        robot=measurements.robot,
+        stamp=measurements.stamp,
+        seq=min(measurements.seq, MAX_SEQ),
+        measurements=tuple(
+            MeasurementReport(
+                target=m.target,
+                config=m.config,
+                offset=tuple(float(x) for x in m.offset),
+                covariance=tuple(tuple(float(x) for x in row) for row in m.covariance),
+            )
+            for m in measurements.measurements[:MAX_EDGES]
+        ),
+    )
+
+
+def measurement_set(message: Measurements) -> MeasurementSet:
+    """A received measurements message as :class:`~agent.fusion.FusionNode` input."""
+    return MeasurementSet(
+        robot=message.robot,
+        stamp=message.stamp,
+        seq=message.seq,
+        measurements=tuple(
+            Measurement(
+                m.target,
+                m.config,
+                np.asarray(m.offset, dtype=np.float64),
+                np.asarray(m.covariance, dtype=np.float64),
+            )
+            for m in message.measurements
+        ),
+    )
+
+
 class AgentCore:
     """Sans-IO agent (see the module docstring)."""
 
@@ -393,6 +502,7 @@ class AgentCore:
         self.robot_id = config.robot_id
         self._pose_key = keys.robot_key(config.team, config.robot_id, "pose")
         self._edges_key = keys.robot_key(config.team, config.robot_id, "edges")
+        self._measurements_key = keys.robot_key(config.team, config.robot_id, "measurements")
         self.tracks: dict[tuple[str, str], NeighbourTrack] = {}
         # In the order last seen (the least recently seen first): the tracks to evict.
         self._observed: OrderedDict[tuple[str, str], _Observation] = OrderedDict()
@@ -410,6 +520,7 @@ class AgentCore:
         self.state = AlignmentState.WAITING
         self.frame: str | None = None
         self.epoch = 0
+        self.term = 0  # with epoch: the control graph our estimate is in (Pose.version)
         self.parent: str | None = None
         self.position: FloatArray | None = None
         self.covariance: FloatArray | None = None
@@ -421,6 +532,31 @@ class AgentCore:
         self._perception_stamp: float | None = None
         self.waiting_reason: str | None = None
         self._reported_reason: str | None = None
+        # Innovation gating of the tracks.
+        self._gate = (
+            None
+            if config.gate_probability is None
+            else chi_square_gate(config.gate_probability, config.dims)
+        )
+        self.gated: Counter[tuple[str, str]] = Counter()  # rejected detections per track key
+        self.gated_total = 0
+        self.gate_restarts = 0  # tracks restarted after gate_reset_s of rejections
+        self._gated_reported = 0
+        self._gate_report_time = -math.inf
+        # The fused estimator (None with the tree).
+        self.fusion: FusionNode | None = None
+        if config.estimator == "fused":
+            fusion_config = dataclasses.replace(
+                config.fusion, gate_probability=config.gate_probability
+            )
+            self.fusion = FusionNode(config.robot_id, config.dims, fusion_config)
+        self.fusion_result: FusionResult | None = None
+        self._fusion_epoch: int | None = None  # the epoch fusion_result was computed under
+        self._fusion_time = -math.inf
+        self._fusion_reported: str | None = None
+        self._measurements_last_time = -math.inf
+        self.measurements_gated_total = 0  # measurements the fusion gate dropped, all rounds
+        self.estimator_used: EstimatorName = "tree"  # what the current estimate came from
 
     @property
     def graph(self) -> ControlGraphMessage | None:
@@ -440,11 +576,18 @@ class AgentCore:
             self._on_detections(event.message, event.now, out)
         elif isinstance(event, PoseReceived):
             self._on_pose(event.message, event.now, out)
+        elif isinstance(event, MeasurementsReceived):
+            if self.fusion is not None:
+                self.fusion.receive(measurement_set(event.message), event.now)
         elif isinstance(event, ControlGraphReceived):
             if self._follower.offer(event.message):
                 self._follow_graph(event.now, out)
         elif isinstance(event, RobotsChanged):
             self.live_robots = event.live
+            if self.fusion is not None:
+                for robot in self.fusion.senders:
+                    if robot not in event.live:
+                        self.fusion.forget(robot)
             self._reevaluate(event.now, Trigger.MEMBERSHIP, out)
         elif isinstance(event, CoordinatorsChanged):
             if self._follower.candidates_changed(event.live):
@@ -474,6 +617,9 @@ class AgentCore:
                 continue
             self._fuse(detection, message, now, out)
         self._expire_tracks(now)
+        self._report_gating(now, out)
+        if self.fusion is not None:
+            self._fusion_round(now, out)
         self._maybe_publish_edges(now, out)
         self._reevaluate(now, Trigger.DETECTIONS, out)
 
@@ -487,8 +633,11 @@ class AgentCore:
         self, detection: Detection, message: Detections, now: float, out: list[Command]
     ) -> None:
         """Fuse one detection into its track (or start one); absurd detections are dropped."""
+        position = np.asarray(detection.position, dtype=np.float64)
+        if self.config.correct_bias:
+            position = self._corrected(detection, position)
         offset, covariance = rotate_to_north(
-            np.asarray(detection.position, dtype=np.float64),
+            position,
             np.asarray(detection.covariance, dtype=np.float64),
             message.yaw_rad,
             message.yaw_std_rad,
@@ -508,14 +657,22 @@ class AgentCore:
         if track is not None and abs(detection.stamp - track.last_update) <= (
             self.config.track_reset_gap_s
         ):
+            accepted = True
             try:
                 # A near-singular innovation gives inf or NaN, checked below, not a warning.
                 with np.errstate(all="ignore"):
-                    track.update(offset, covariance, detection.stamp)
+                    accepted = track.update(offset, covariance, detection.stamp, gate=self._gate)
             except (np.linalg.LinAlgError, ValueError):
                 track = None  # e.g. a singular innovation (zero covariances at one stamp)
             if track is not None and not self._sane(track.offset, track.covariance):
                 track = None
+            if track is not None and not accepted:
+                self.gated[key] += 1
+                self.gated_total += 1
+                since = track.rejected_since
+                if since is not None and detection.stamp - since >= self.config.gate_reset_s:
+                    self.gate_restarts += 1  # rejected for that long: the target really moved
+                    track = None
         else:
             track = None
         if track is None:
@@ -529,6 +686,104 @@ class AgentCore:
         while len(self._observed) > MAX_TRACKS:
             stalest, _ = self._observed.popitem(last=False)
             self.tracks.pop(stalest, None)
+
+    def _corrected(self, detection: Detection, position: FloatArray) -> FloatArray:
+        """``position`` without its sensor model's known range bias (unchanged without one).
+
+        A model with a view-angle gain scales its bias by the reading's factor, which only the
+        perception knows: recovered from the detection's range error distribution, when it
+        carries one, as its mean over the model's at the corrected distance.
+        """
+        model = self.config.sensors.get(detection.config)
+        if model is None or not model.knows_bias:
+            return position
+        corrected = correct_detection(position, model)
+        error = detection.error.get("range") if detection.error else None
+        if model.view_angle_gain and error is not None:
+            expected = model.range_error_mean_m(float(np.linalg.norm(corrected)))
+            factor = error.mean() / expected if expected > 0 else 1.0
+            if math.isfinite(factor) and 0.0 < factor < 100.0:
+                corrected = correct_detection(position, model, factor)
+        return corrected
+
+    def _report_gating(self, now: float, out: list[Command]) -> None:
+        """At most every ``gate_report_s``: what the gates rejected since the last report."""
+        new = self.gated_total - self._gated_reported
+        if new <= 0 or not _elapsed(now, self._gate_report_time, self.config.gate_report_s):
+            return
+        since = self._gate_report_time
+        self._gate_report_time = now
+        self._gated_reported = self.gated_total
+        worst = ", ".join(
+            f"{target}/{config} x{n}" for (target, config), n in self.gated.most_common(3)
+        )
+        window = f" in the last {now - since:.0f} s" if math.isfinite(since) else ""
+        out.append(
+            LogLine(
+                "info",
+                f"gate: rejected {new} detection(s){window} ({self.gated_total} in all, most: "
+                f"{worst}; {self.gate_restarts} track restart(s))",
+            )
+        )
+
+    # -- the fused estimator ----------------------------------------------------------------
+    def own_measurements(self) -> list[Measurement]:
+        """Every fresh track as a fusion measurement (``target - me``, compass frame)."""
+        return [
+            Measurement(target, config, track.offset, track.covariance)
+            for (target, config), track in sorted(
+                self.tracks.items(), key=lambda item: (natural_key(item[0][0]), item[0][1])
+            )
+            if (target, config) in self._observed
+        ]
+
+    def _fusion_round(self, now: float, out: list[Command]) -> None:
+        """One round of the fused estimator; publish our measurements when due."""
+        assert self.fusion is not None
+        graph = self.graph
+        frame = graph.frame_of(self.robot_id) if graph is not None else None
+        anchor = frame.anchor if frame is not None else None
+        result = self.fusion.step(self.own_measurements(), anchor, now)
+        self.fusion_result = result
+        self._fusion_epoch = graph.epoch if graph is not None else None
+        self._fusion_time = now
+        if result.gated:
+            self.measurements_gated_total += len(result.gated)
+        if _elapsed(now, self._measurements_last_time, self.config.measurements_interval_s):
+            self._measurements_last_time = now
+            message = measurements_message(result.publish)
+            out.append(Publish(self._measurements_key, encode(message)))
+        reason = None if result.fused else result.reason
+        if reason != self._fusion_reported:
+            self._fusion_reported = reason
+            if reason is None:
+                out.append(LogLine("info", f"fused with {len(result.members) - 1} other vertices"))
+            else:
+                out.append(LogLine("info", f"not fused ({reason}): using the tree"))
+
+    def _fused(self, estimate: Estimate, now: float) -> Estimate:
+        """``estimate`` (the tree's) with the fused position and covariance, when there is one.
+
+        The fused solution counts when it is this round's (at most ``detection_timeout_s`` old),
+        of the same epoch and frame, and places us; otherwise the tree's estimate stands.
+        """
+        result = self.fusion_result
+        if (
+            result is None
+            or not result.fused
+            or result.anchor != estimate.frame
+            or self._fusion_epoch != estimate.epoch
+            or now - self._fusion_time > self.config.detection_timeout_s
+            or result.position is None
+            or result.covariance is None
+            or estimate.frame == self.robot_id
+        ):
+            return estimate
+        if _out_of_range(result.position, result.covariance) is not None:
+            return estimate
+        return dataclasses.replace(
+            estimate, position_m=result.position, covariance_m2=result.covariance, fused=True
+        )
 
     @staticmethod
     def _sane(offset: FloatArray, covariance: FloatArray) -> bool:
@@ -612,6 +867,10 @@ class AgentCore:
         if not (changed or drifted or heartbeat):
             return
         if changed or drifted:
+            if self._edges_seq == 0 and math.isfinite(now):
+                # The first list of this life starts at our clock's milliseconds, so a restarted
+                # agent never reuses a seq its earlier life sent (peers would drop its edges).
+                self._edges_seq = min(max(int(now * 1000), 0), MAX_SEQ - 1)
             self._edges_seq = min(self._edges_seq + 1, MAX_SEQ)
             if changed and previous is not None:
                 out.append(
@@ -633,18 +892,19 @@ class AgentCore:
         far outside its range may give parameters beyond the bounds (those edges are left out),
         and huge error or cost maps may not fit in one payload (the edges that do not are).
         """
+        term = self.graph.term if self.graph is not None else 0  # tells coordinators (Fencing)
         try:
-            message = Edges(self.robot_id, now, self._edges_seq, tuple(reports))
+            message = Edges(self.robot_id, now, self._edges_seq, tuple(reports), term)
         except LocalProtocolError:
             reports = [r for r in reports if self._sendable(r, out)]
-            message = Edges(self.robot_id, now, self._edges_seq, tuple(reports))
+            message = Edges(self.robot_id, now, self._edges_seq, tuple(reports), term)
         payload = encode(message)
         if len(payload) <= MAX_PAYLOAD_BYTES:
             return payload
-        empty = len(encode(Edges(robot=self.robot_id, stamp=now, seq=self._edges_seq)))
+        empty = len(encode(Edges(self.robot_id, now, self._edges_seq, (), term)))
         budget, kept = MAX_PAYLOAD_BYTES - empty - 64, []
         for report in reports:
-            size = len(encode(Edges(self.robot_id, now, self._edges_seq, (report,)))) - empty
+            size = len(encode(Edges(self.robot_id, now, self._edges_seq, (report,), term))) - empty
             if size <= budget:
                 budget -= size
                 kept.append(report)
@@ -655,7 +915,7 @@ class AgentCore:
             f"{len(reports) - len(kept)} edge(s) left out (logged once)",
             out,
         )
-        return encode(Edges(robot=self.robot_id, stamp=now, seq=self._edges_seq, edges=tuple(kept)))
+        return encode(Edges(self.robot_id, now, self._edges_seq, tuple(kept), term))
 
     def _sendable(self, report: EdgeReport, out: list[Command]) -> bool:
         """Whether one edge passes the message's checks (logged once if one does not)."""
@@ -748,9 +1008,12 @@ class AgentCore:
         """Re-evaluate the estimate, take the transition, log it, publish if ``trigger`` says."""
         before = self._snapshot()
         result = self._estimate(now)
+        if isinstance(result, Estimate) and self.fusion is not None:
+            result = self._fused(result, now)
         if isinstance(result, Estimate):
+            self.estimator_used = "fused" if result.fused else "tree"
             self.state, self.frame, self.parent = result.state, result.frame, result.parent
-            self.epoch, self.hops = result.epoch, result.hops
+            self.epoch, self.hops, self.term = result.epoch, result.hops, result.term
             self.position, self.covariance = result.position_m, result.covariance_m2
             # A stale parent already inflates its own covariance: ours adds nothing on top.
             self._stale_since = None
@@ -798,6 +1061,7 @@ class AgentCore:
             robot=self.robot_id,
             frame=self.frame if position is not None else None,
             epoch=self.epoch,
+            term=self.term,
             parent=self.parent,
             position=position,
             covariance=covariance,
@@ -806,6 +1070,7 @@ class AgentCore:
             # The estimate's time is our perception's (the measurement clock; simulated time in
             # the simulator), so a consumer can compare it with ground truth or other sensors.
             stamp=self._perception_stamp if self._perception_stamp is not None else now,
+            estimator=self.estimator_used if position is not None else "tree",
         )
 
     def _estimate(self, now: float) -> EstimateResult:
@@ -820,7 +1085,14 @@ class AgentCore:
         if frame.anchor == self.robot_id:
             origin, zero = np.zeros(dims), np.zeros((dims, dims))
             return Estimate(
-                AlignmentState.ALIGNED, frame.anchor, None, graph.epoch, origin, zero, 0
+                AlignmentState.ALIGNED,
+                frame.anchor,
+                None,
+                graph.epoch,
+                origin,
+                zero,
+                0,
+                term=graph.term,
             )
         link = graph.parents.get(self.robot_id)
         if link is None:
@@ -859,13 +1131,13 @@ class AgentCore:
                     f"local anchor {link.parent} is not aligned in frame {frame.anchor} "
                     f"({pose.state}, frame {pose.frame}, {now - at:.1f} s old)"
                 )
-            if pose.epoch != graph.epoch:
+            if pose.version != graph.version:
                 unchanged = (
                     self.state is AlignmentState.ALIGNED
                     and self.parent == link.parent
                     and self.frame == frame.anchor
                 )
-                if unchanged and pose.epoch < graph.epoch:
+                if unchanged and pose.version < graph.version:
                     return Hold()
                 return NoEstimate(f"local anchor {link.parent} is at epoch {pose.epoch}")
             if pose.hops >= MAX_HOPS:
@@ -882,5 +1154,12 @@ class AgentCore:
         if reason is not None:
             return NoEstimate(reason)
         return Estimate(
-            state, frame.anchor, link.parent, graph.epoch, position, covariance, parent_hops + 1
+            state,
+            frame.anchor,
+            link.parent,
+            graph.epoch,
+            position,
+            covariance,
+            parent_hops + 1,
+            term=graph.term,
         )

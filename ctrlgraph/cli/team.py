@@ -20,6 +20,9 @@ from ctrlgraph.runtime.options import (
     LOG_LEVELS,
     coordinator_config,
     coordinator_parser,
+    estimator_argv,
+    estimator_parser,
+    estimator_settings,
     identifier,
     logging_parser,
     positive_float,
@@ -126,6 +129,7 @@ def _agent(args: argparse.Namespace) -> int:
         dims=args.dims,
         robot_type=args.robot_type,
         sensors=sensors,
+        **estimator_settings(args),
     )
     coordinator = (
         None
@@ -231,6 +235,8 @@ def plan_up(args: argparse.Namespace, team: Team, *, seed_endpoint: str) -> UpPl
             dims=dims,
             log_level=args.agent_log_level,
         )
+        if not args.ros2:  # the estimator flags of every agent (docs/fusion.md)
+            command += estimator_argv(estimator_settings(args))
         commands.append((robot.id, tuple(command)))
     if args.ros2:
         from ctrlgraph.ros2.commands import ros2_mirror_command
@@ -456,10 +462,17 @@ async def _run_watch(args: argparse.Namespace) -> int:
 def add_commands(commands: Any) -> None:
     """Register ``agent``, ``coordinator``, ``up`` and ``watch``."""
     coordinator_flags, zenoh_flags = coordinator_parser(), zenoh_parser()
+    estimator_flags = estimator_parser()
 
     agent = commands.add_parser(
         "agent",
-        parents=[coordinator_flags, zenoh_flags, rerun_parser(), logging_parser("info")],
+        parents=[
+            coordinator_flags,
+            estimator_flags,
+            zenoh_flags,
+            rerun_parser(),
+            logging_parser("info"),
+        ],
         help="run one robot's agent",
     )
     agent.add_argument("--team", required=True, type=identifier)
@@ -488,7 +501,7 @@ def add_commands(commands: Any) -> None:
 
     up = commands.add_parser(
         "up",
-        parents=[coordinator_flags, logging_parser("warning")],
+        parents=[coordinator_flags, estimator_flags, logging_parser("warning")],
         help="run a simulated team: one agent process per robot",
     )
     up.add_argument("team_file", metavar="TEAM_FILE")

@@ -11,7 +11,7 @@ Overflow policy
 1. **One inbox per subscription.** Detections, edges, poses, control graphs and each liveliness
    watch have their own: a flood on one key expression never touches another's samples.
 2. **Size first.** A sample larger than its topic's limit (:data:`TOPIC_MAX_BYTES`: pose
-   4 KiB, detections and edges 512 KiB, control graph 2 MiB =
+   4 KiB, detections, edges and measurements 512 KiB, control graph 2 MiB =
    :data:`protocol.messages.MAX_PAYLOAD_BYTES`) is dropped before it is copied, buffered or
    decoded -- decoding a 2 MiB payload can take the loop half a second.
 3. **State-like streams are conflated per key** (``per_key``): edges keep the newest
@@ -84,6 +84,7 @@ TOPIC_MAX_BYTES: dict[str, int] = {
     "detections": 512 * KIB,
     "edges": 512 * KIB,
     "control_graph": MAX_PAYLOAD_BYTES,
+    "measurements": 512 * KIB,
 }
 """Largest payload accepted per topic, checked before anything is copied or decoded.
 
@@ -157,7 +158,10 @@ def liveliness_policy(
 def topic_policy(
     topic: str, name: str | None = None, *, prefer: Callable[[str], bool] | None = None
 ) -> InboxPolicy:
-    """The policy of a ctrlgraph topic (``pose``, ``detections``, ``edges``, ``control_graph``)."""
+    """The policy of a ctrlgraph topic (``pose``, ``detections``, ``edges``, ``control_graph``).
+
+    ``measurements`` (the fused estimator's sets) are conflated per key like poses.
+    """
     limit = TOPIC_MAX_BYTES[topic]
     name = name or topic
     if topic == "control_graph":
@@ -170,7 +174,7 @@ def topic_policy(
         max_payload_bytes=limit,
         per_key=per_key,
         max_keys=MAX_KEYS,
-        max_bytes=16 * MIB if topic == "edges" else 4 * MIB,
+        max_bytes=16 * MIB if topic in ("edges", "measurements") else 4 * MIB,
         prefer=prefer,
     )
 

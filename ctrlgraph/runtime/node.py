@@ -60,6 +60,7 @@ from protocol.messages import (
     ControlGraphMessage,
     Detections,
     Edges,
+    Measurements,
     Message,
     Pose,
     RemoteProtocolError,
@@ -252,6 +253,11 @@ class Node:
         if isinstance(message, Pose):
             self._agent(agent_core.PoseReceived(message, self.clock.now()))
 
+    def _on_measurements(self, key: str, payload: bytes) -> None:
+        message = self._decode(key, payload, "measurements")
+        if isinstance(message, Measurements):
+            self._agent(agent_core.MeasurementsReceived(message, self.clock.now()))
+
     def _follow_parent(self) -> None:
         """Subscribe to our local anchor's pose only, and ask it for its latest one at once.
 
@@ -373,6 +379,15 @@ class Node:
             )
             own_pose = keys.robot_key(team, robot, "pose")
             self._handles.append(t.declare_queryable(own_pose, lambda: self._own_pose))
+            if self.agent.fusion is not None:  # the fused estimator takes every robot's set
+                self._handles.append(
+                    t.subscribe(
+                        keys.robot_wildcard(team, "measurements"),
+                        self._handler("measurements handler", self._on_measurements),
+                        lossy=True,
+                        inbox=topic_policy("measurements", prefer=self._live_robot_key),
+                    )
+                )
         if self.coordinator is not None:
             self._handles.append(
                 t.subscribe(

@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import decimal
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, get_args
 
 from coordinator.anchor import Criterion
@@ -35,6 +35,9 @@ __all__ = [
     "coordinator_argv",
     "coordinator_config",
     "coordinator_parser",
+    "estimator_argv",
+    "estimator_parser",
+    "estimator_settings",
     "identifier",
     "logging_parser",
     "non_negative_float",
@@ -251,6 +254,73 @@ def coordinator_argv(config: CoordinatorConfig) -> list[str]:
     argv += ["--drift-threshold", repr(config.drift_threshold)]
     for bound in config.bounds:
         argv += ["--bound", str(bound)]
+    return argv
+
+
+# -- the agent's estimator: agent, up, sim ----------------------------------------------------
+
+
+def _gate_text(text: str) -> float | None:
+    if text.strip().lower() == "off":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a probability or 'off'") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: the gate's probability must be in (0, 1)")
+    return value
+
+
+def estimator_parser() -> argparse.ArgumentParser:
+    """``--estimator --correct-bias --gate``: how an agent estimates (docs/fusion.md)."""
+    from agent.core import AgentConfig, EstimatorName
+
+    parser = argparse.ArgumentParser(add_help=False)
+    group = parser.add_argument_group("estimator")
+    estimator: str = _default(AgentConfig, "estimator")
+    group.add_argument(
+        "--estimator",
+        choices=get_args(EstimatorName),
+        default=estimator,
+        help="tree: the thesis's hop-by-hop alignment; fused: every monitoring measurement of "
+        f"the team, the tree as bootstrap and fallback (default {estimator})",
+    )
+    group.add_argument(
+        "--correct-bias",
+        action="store_true",
+        help="remove the known range bias of sensor models that have one (Kinect, cameras) from "
+        "each detection before its track",
+    )
+    gate: float | None = _default(AgentConfig, "gate_probability")
+    group.add_argument(
+        "--gate",
+        type=_gate_text,
+        default=gate,
+        metavar="PROBABILITY|off",
+        help="innovation gating: reject detections (and, fused, measurements) beyond the "
+        "chi-square quantile of this probability, e.g. 0.9999 (default "
+        f"{'off' if gate is None else gate})",
+    )
+    return parser
+
+
+def estimator_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The :class:`~agent.core.AgentConfig` fields of :func:`estimator_parser`'s flags."""
+    return {
+        "estimator": args.estimator,
+        "correct_bias": bool(args.correct_bias),
+        "gate_probability": args.gate,
+    }
+
+
+def estimator_argv(settings: Mapping[str, Any]) -> list[str]:
+    """The flags that make a child's :func:`estimator_settings` equal ``settings``."""
+    argv = ["--estimator", str(settings.get("estimator", "tree"))]
+    if settings.get("correct_bias"):
+        argv.append("--correct-bias")
+    gate = settings.get("gate_probability")
+    argv += ["--gate", "off" if gate is None else repr(float(gate))]
     return argv
 
 

@@ -93,6 +93,7 @@ def test_topic_limits_are_the_documented_ones() -> None:
         "detections": 512 * 1024,
         "edges": 512 * 1024,
         "control_graph": MAX_PAYLOAD_BYTES,
+        "measurements": 512 * 1024,
     }
     for topic, limit in TOPIC_MAX_BYTES.items():
         assert topic_policy(topic).max_payload_bytes == limit
