@@ -28,14 +28,20 @@ class RobotStats:
     n: int
     unaligned: int
     hops: int | None
+    rms_error_m: float | None = None
+    """Root mean square of the errors: what a covariance's ``sqrt(trace)`` predicts."""
+    fused_fraction: float | None = None
+    """Of the aligned samples, those whose pose says ``estimator: fused``."""
 
     def to_json(self) -> dict[str, Any]:  # noqa: D102
         return {
             "mean_error_m": self.mean_error_m,
             "std_m": self.std_m,
+            "rms_error_m": self.rms_error_m,
             "n": self.n,
             "unaligned": self.unaligned,
             "hops": self.hops,
+            "fused_fraction": self.fused_fraction,
         }
 
 
@@ -51,10 +57,22 @@ class ErrorLog:
     )
     anchors: Counter[str] = field(default_factory=Counter)
     lags_s: list[float] = field(default_factory=list)  # simulated age of each sampled estimate
+    fused: Counter[str] = field(default_factory=Counter)  # aligned samples that were fused
 
-    def aligned(self, robot: str, error_m: float, hops: int, t: float, parent: str | None) -> None:
-        """An aligned estimate with this error."""
+    def aligned(
+        self,
+        robot: str,
+        error_m: float,
+        hops: int,
+        t: float,
+        parent: str | None,
+        *,
+        fused: bool = False,
+    ) -> None:
+        """An aligned estimate with this error (``fused``: from the fused estimator)."""
         self.errors[robot].append(error_m)
+        if fused:
+            self.fused[robot] += 1
         self.hops[robot][hops] += 1
         self.series[robot].append((t, error_m, parent if parent is not None else "(anchor)"))
 
@@ -70,7 +88,16 @@ class ErrorLog:
         if not values:
             return RobotStats(None, None, 0, self.unaligned[robot], hops)
         std = statistics.stdev(values) if len(values) > 1 else 0.0
-        return RobotStats(statistics.fmean(values), std, len(values), self.unaligned[robot], hops)
+        rms = math.sqrt(statistics.fmean(v * v for v in values))
+        return RobotStats(
+            statistics.fmean(values),
+            std,
+            len(values),
+            self.unaligned[robot],
+            hops,
+            rms,
+            self.fused[robot] / len(values),
+        )
 
 
 def welch_one_tailed(treatment: Iterable[float], control: Iterable[float]) -> float | None:
@@ -87,14 +114,26 @@ def welch_one_tailed(treatment: Iterable[float], control: Iterable[float]) -> fl
     return None if math.isnan(p) else p
 
 
-def compare(robots: Iterable[str], logs: Mapping[str, ErrorLog]) -> dict[str, dict[str, Any]]:
-    """Per robot: each strategy's :class:`RobotStats` and the p-value optimal < min-id."""
+def compare(
+    robots: Iterable[str],
+    logs: Mapping[str, ErrorLog],
+    *,
+    baseline: str | None = None,
+    treatment: str | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Per robot: each setting's :class:`RobotStats` and the p-value ``treatment < baseline``.
+
+    Without ``baseline`` and ``treatment``: optimal < min-id, when both were run.
+    """
+    if baseline is None and treatment is None and "optimal" in logs and "min_id" in logs:
+        baseline, treatment = "min_id", "optimal"
     out: dict[str, dict[str, Any]] = {}
     for robot in robots:
         entry: dict[str, Any] = {key: log.stats(robot).to_json() for key, log in logs.items()}
-        if "optimal" in logs and "min_id" in logs:
+        if baseline in logs and treatment in logs:
+            assert baseline is not None and treatment is not None
             entry["p_value"] = welch_one_tailed(
-                logs["optimal"].errors.get(robot, []), logs["min_id"].errors.get(robot, [])
+                logs[treatment].errors.get(robot, []), logs[baseline].errors.get(robot, [])
             )
         out[robot] = entry
     return out

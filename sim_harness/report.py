@@ -11,7 +11,7 @@ from typing import Any
 from sim_harness.motion import Circle
 from sim_harness.scenarios import Scenario
 
-__all__ = ["anchor_changes", "table", "timelines"]
+__all__ = ["anchor_changes", "bounds", "costs", "table", "timelines"]
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:
@@ -25,20 +25,18 @@ def _p(value: float | None) -> str:
 
 
 def table(scenario: Scenario, document: dict[str, Any]) -> str:
-    """Per-robot error, hops and the one-tailed Welch p between the strategies (Table 4)."""
-    keys = [k for k in ("min_id", "optimal") if k in document["anchors"]]
+    """Per-robot error, hops and the one-tailed Welch p between the settings (Table 4)."""
+    keys, labels = _settings(document)
     anchors = document["anchors"]
     lines = [
         f"scenario {document['scenario']}: {document['trials']} trial(s) x "
         f"{document['duration_s']:.0f} s simulated per setting, seed {document['seed']}",
-        "anchors: " + ", ".join(f"{k.replace('_', '-')} {anchors[k]}" for k in keys),
+        "anchors: " + ", ".join(f"{labels[k]} {anchors[k]}" for k in keys),
         "",
     ]
     header = f"{'robot':<7}"
     for key in keys:
-        header += (
-            f" {key.replace('_', '-') + ' error m (sd)':<24} {'hops':>4} {'n':>6} {'unal.':>6}"
-        )
+        header += f" {labels[key] + ' error m (sd)':<24} {'hops':>4} {'n':>6} {'unal.':>6}"
     if len(keys) == 2:
         header += f" {'p (one-tailed Welch)':>22}"
     lines.append(header)
@@ -62,6 +60,102 @@ def table(scenario: Scenario, document: dict[str, Any]) -> str:
         if robot in focus:
             row += "   <- thesis focus"
         lines.append(row)
+    return "\n".join(lines)
+
+
+def _settings(document: dict[str, Any]) -> tuple[list[str], dict[str, str]]:
+    """The settings' keys in order and their labels (Table 4's two strategies by default)."""
+    if "settings" in document:
+        keys = [s["key"] for s in document["settings"]]
+        return keys, {s["key"]: s["label"] for s in document["settings"]}
+    keys = [k for k in ("min_id", "optimal") if k in document["anchors"]]
+    return keys, {k: k.replace("_", "-") for k in keys}
+
+
+def bounds(document: dict[str, Any]) -> str:
+    """Per robot: each setting's RMS error beside the Cramér-Rao bound, and their ratio.
+
+    Empty without ``document["bound"]`` (``ctrlgraph sim --compare estimators``).
+    """
+    bound = document.get("bound")
+    if not bound:
+        return ""
+    keys, labels = _settings(document)
+    lines = [
+        "",
+        f"RMS error against the Cramér-Rao bound (anchor {bound['anchor']}; {bound['basis']}):",
+    ]
+    header = f"{'robot':<7}" + "".join(f" {labels[k] + ' RMS m':>14}" for k in keys)
+    header += f" {'CRLB m':>9}" + "".join(f" {labels[k] + '/CRLB':>12}" for k in keys)
+    header += "".join(f" {labels[k] + ' fused %':>14}" for k in keys)
+    lines.append(header)
+    ratios: dict[str, list[float]] = {k: [] for k in keys}
+    for robot, entry in document["robots"].items():
+        crlb = bound["robots"].get(robot)
+        if crlb is None or crlb == 0.0:
+            continue
+        row = f"{robot:<7}"
+        for key in keys:
+            row += f" {_fmt(entry[key].get('rms_error_m'), 4):>14}"
+        row += f" {crlb:>9.4f}"
+        for key in keys:
+            rms = entry[key].get("rms_error_m")
+            ratio = None if rms is None else rms / crlb
+            if ratio is not None:
+                ratios[key].append(ratio)
+            row += f" {_fmt(ratio, 2):>12}"
+        for key in keys:
+            fused = entry[key].get("fused_fraction")
+            row += f" {_fmt(None if fused is None else 100 * fused, 0):>14}"
+        lines.append(row)
+    summary = ", ".join(
+        f"{labels[k]} mean {sum(r) / len(r):.2f}, max {max(r):.2f}" for k, r in ratios.items() if r
+    )
+    if summary:
+        lines.append(f"ratio to the bound: {summary}")
+    best = bound.get("fused_anchor")
+    if best:
+        same = all(a == bound["anchor"] for a in best.values())
+        lines.append(
+            f"fused-mean anchor {best['mean']}, fused-max anchor {best['max']} "
+            + ("(the same as the run's)" if same else f"(the run's anchor: {bound['anchor']})")
+        )
+    counted = [r for r, c in bound["robots"].items() if c and r in document["robots"]]
+    means = {
+        k: [
+            document["robots"][r][k]["mean_error_m"]
+            for r in counted
+            if document["robots"][r][k]["n"]
+        ]
+        for k in keys
+    }
+    if len(keys) == 2 and all(means.values()):
+        first, second = (sum(means[k]) / len(means[k]) for k in keys)
+        lines.append(
+            f"mean error (robots but the anchor): {labels[keys[0]]} {first:.4f} m, "
+            f"{labels[keys[1]]} {second:.4f} m "
+            f"({100 * (second - first) / first:+.1f} %)"
+        )
+    return "\n".join(lines)
+
+
+def costs(document: dict[str, Any]) -> str:
+    """Agent CPU and the team's messages per second, per setting (``document["cost"]``)."""
+    cost = document.get("cost")
+    if not cost:
+        return ""
+    keys, labels = _settings(document)
+    lines = ["", "cost (measured window, wall clock): agent CPU % of a core; messages/s, team"]
+    for key in keys:
+        figures = cost.get(key) or {}
+        rates = ", ".join(
+            f"{name[: -len('_per_s')]} {value:.0f}"
+            for name, value in sorted(figures.items())
+            if name.endswith("_per_s") and value is not None
+        )
+        lines.append(
+            f"  {labels[key]:<12} cpu {_fmt(figures.get('agent_cpu_percent'), 1):>5} %   {rates}"
+        )
     return "\n".join(lines)
 
 

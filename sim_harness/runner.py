@@ -21,14 +21,16 @@ import os
 import subprocess
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from coordinator.core import CoordinatorConfig
+from ctrlgraph.runtime.inbox import lossy_policy
 from ctrlgraph.runtime.observer import TeamObserver
+from ctrlgraph.runtime.options import estimator_argv
 from ctrlgraph.runtime.processes import agent_command, free_port, spawn, terminate
 from ctrlgraph.runtime.zenoh_transport import ZenohOptions, ZenohTransport, open_transport
 from protocol import keys
@@ -70,6 +72,9 @@ class SimOptions:
     # Agents fed from ROS 2 topics, onto which a mirror process plays the world's perception
     # (docs/ros2.md); needs the ros2 extra.
     ros2: bool = False
+    # AgentConfig fields every agent gets (estimator, correct_bias, gate_probability), passed
+    # as flags (ctrlgraph.runtime.options.estimator_argv); empty: the agents' defaults.
+    agent_settings: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -84,6 +89,21 @@ class TrialResult:
     epochs: int = 0
     measured_wall_s: float = 0.0  # wall-clock time of the measured window
     agent_cpu_s: list[float] = field(default_factory=list)  # per agent, during that window
+    # Samples the team published during that window, per topic (detections, the world's, left
+    # out), as this process received them.
+    messages: Counter[str] = field(default_factory=Counter)
+
+    def cpu_percent(self) -> float | None:
+        """Mean agent CPU over the measured window, in % of one core."""
+        if not self.agent_cpu_s or self.measured_wall_s <= 0:
+            return None
+        return 100.0 * sum(self.agent_cpu_s) / len(self.agent_cpu_s) / self.measured_wall_s
+
+    def messages_per_s(self) -> dict[str, float] | None:
+        """The team's messages per wall-clock second over the measured window, per topic."""
+        if self.measured_wall_s <= 0:
+            return None
+        return {k: n / self.measured_wall_s for k, n in sorted(self.messages.items())}
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -108,8 +128,11 @@ class _Trial:
         log: ErrorLog,
         recorder: Any,
         time_offset: float,
+        label: str | None = None,
     ) -> None:
-        self.team = f"sim{os.getpid()}x{seed % 100000}{strategy.replace('-', '')}"
+        self.label = label or strategy
+        tag = "".join(c for c in self.label.lower() if c.isalnum())[:24]
+        self.team = f"sim{os.getpid()}x{seed % 100000}{tag}"
         self.world = World(scenario.team, seed=seed, motion=scenario.motion, dims=scenario.dims)
         self.strategy, self.options, self.log = strategy, options, log
         self.recorder, self.time_offset = recorder, time_offset
@@ -125,6 +148,7 @@ class _Trial:
         self.cpu_before: list[float] = []
         self.agents: list[subprocess.Popen[bytes]] = []
         self.helpers: list[subprocess.Popen[bytes]] = []  # not agents: kept out of CPU figures
+        self.counter: Any = None  # the subscription counting the team's messages
 
     # -- the team -------------------------------------------------------------------------------
     async def open(self) -> tuple[ZenohTransport, TeamObserver]:
@@ -142,6 +166,12 @@ class _Trial:
         )
         observer = TeamObserver(transport, self.team, on_message=self._on_message)
         observer.start()
+        self.counter = transport.subscribe(
+            keys.team_wildcard(self.team),
+            self._count,
+            lossy=True,
+            inbox=lossy_policy("message count"),
+        )
         agents_zenoh = ZenohOptions(
             mode="client" if router else "peer",
             connect=(endpoint,),
@@ -149,6 +179,9 @@ class _Trial:
             lease_ms=self.options.lease_ms,
             config_file=self.options.zenoh_config,
         )
+        # One BLAS thread per agent: the fused estimator's small solves are slower with more
+        # threads on a shared machine (docs/fusion.md, Cost), and the agents inherit this.
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
         for robot in self.world.robots:
             coordinator = dataclasses.replace(
                 self.options.coordinator,
@@ -168,6 +201,8 @@ class _Trial:
                 command = ros2_agent_command(self.team, robot, sim_time=True, **arguments)
             else:
                 command = agent_command(self.team, robot, **arguments)
+                if self.options.agent_settings:
+                    command += estimator_argv(self.options.agent_settings)
             self.agents.append(spawn(command))
         if self.options.ros2:
             from ctrlgraph.ros2.commands import ros2_mirror_command
@@ -181,6 +216,12 @@ class _Trial:
             )
             self.helpers.append(spawn(mirror))
         return transport, observer
+
+    def _count(self, key: str, payload: bytes) -> None:
+        if self.measuring:
+            topic = key.rsplit("/", 1)[-1] if "/robot/" in key else key.split("/")[2]
+            if topic != "detections":
+                self.result.messages[topic] += 1
 
     def _on_message(self, key: str, message: Message) -> None:
         if isinstance(message, Pose):
@@ -230,9 +271,7 @@ class _Trial:
             self.result.formed_after_s = waited if formed else None
             if self.recorder is not None:
                 how = f"team formed after {waited:.1f} s" if formed else "team did not form"
-                self.recorder.event(
-                    self.time_offset + self.sim, f"{self.strategy}: measuring ({how})"
-                )
+                self.recorder.event(self.time_offset + self.sim, f"{self.label}: measuring ({how})")
         return False
 
     def _measure(self, observer: TeamObserver) -> bool:
@@ -270,7 +309,8 @@ class _Trial:
             log.lags_s.append(sim - pose.stamp)
             truth = self.world.truth_at(robot, pose.frame, max(0.0, pose.stamp - start))
             error = float(np.linalg.norm(np.asarray(pose.position) - truth))
-            log.aligned(robot, error, pose.hops, elapsed, pose.parent)
+            fused = getattr(pose, "estimator", "tree") == "fused"
+            log.aligned(robot, error, pose.hops, elapsed, pose.parent, fused=fused)
             if self.recorder is not None:
                 stamp = self.time_offset + sim
                 self.recorder.log_truth(robot, self.world.truth(robot, pose.frame), stamp)
@@ -281,10 +321,10 @@ class _Trial:
         if self.measuring:
             elapsed = self.sim - self.start_sim
             fraction = min(1.0, elapsed / self.options.duration_s)
-            report(fraction, f"{self.strategy}: t = {elapsed:5.1f} s")
+            report(fraction, f"{self.label}: t = {elapsed:5.1f} s")
         else:
             waited = time.perf_counter() - self.wall_started
-            report(0.0, f"{self.strategy}: team forming ({waited:.0f} s)")
+            report(0.0, f"{self.label}: team forming ({waited:.0f} s)")
 
 
 async def run_trial(
@@ -297,9 +337,10 @@ async def run_trial(
     recorder: Any = None,
     time_offset: float = 0.0,
     progress: Progress | None = None,
+    label: str | None = None,
 ) -> TrialResult:
     """Run one trial of ``scenario`` under ``strategy`` (``min-id`` or ``optimal``)."""
-    trial = _Trial(scenario, strategy, seed, options, log, recorder, time_offset)
+    trial = _Trial(scenario, strategy, seed, options, log, recorder, time_offset, label)
     transport, observer = await trial.open()
     step = 1.0 / options.rate_hz
     next_wall = time.perf_counter()
@@ -314,6 +355,8 @@ async def run_trial(
                 raise RuntimeError("an agent process exited during start-up")
     finally:
         terminate(trial.agents + trial.helpers)
+        if trial.counter is not None:
+            trial.counter.close()
         observer.close()
         await transport.close()
     return trial.result

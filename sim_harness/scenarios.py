@@ -20,6 +20,14 @@ simulated seconds), ``focus`` (the robots the thesis reports on), ``dims`` and `
   left and upper centre robots can be global anchors, and hops and power pick different ones.
 - ``type1-11`` (6.2, Fig. 18): eleven type 1 robots; mean and max criteria pick different
   anchors.
+
+Beyond the thesis, for the fused estimator (docs/fusion.md), where robots sense several
+neighbours:
+
+- ``grid3x3``: nine type 1 robots on a 1 m grid, each facing the centre (the centre robot faces
+  east).
+- ``random20``: twenty type 1 robots placed at random (seeded, at least 0.6 m apart) in a
+  6 m x 6 m square with random headings.
 """
 
 from __future__ import annotations
@@ -279,6 +287,51 @@ def _type1_11() -> dict[str, Any]:
     }
 
 
+def _grid3x3() -> dict[str, Any]:
+    robots = []
+    for row in range(3):
+        for col in range(3):
+            x, y = float(col), float(2 - row)
+            yaw = 0.0 if (x, y) == (1.0, 1.0) else math.atan2(1.0 - y, 1.0 - x)
+            robots.append(
+                {"id": str(3 * row + col + 1), "pose": [x, y, round(yaw, 6)], "type": "type1"}
+            )
+    return {
+        "team": "grid3x3",
+        "description": (
+            "Nine type 1 robots on a 1 m grid, numbered row by row from the top left, each "
+            "facing the centre robot 5 (which faces east): every robot senses several "
+            "neighbours (docs/fusion.md)."
+        ),
+        "robots": robots,
+        "sim": {"duration_s": 60},
+    }
+
+
+def _random20() -> dict[str, Any]:
+    import numpy as np
+
+    rng = np.random.default_rng(20)
+    points: list[tuple[float, float]] = []
+    while len(points) < 20:
+        x, y = (float(v) for v in rng.uniform(0.0, 6.0, 2))
+        if all(math.hypot(x - a, y - b) >= 0.6 for a, b in points):
+            points.append((round(x, 3), round(y, 3)))
+    yaws = [round(float(v), 4) for v in rng.uniform(-math.pi, math.pi, 20)]
+    return {
+        "team": "random20",
+        "description": (
+            "Twenty type 1 robots at random (numpy default_rng(20)), at least 0.6 m apart in a "
+            "6 m x 6 m square, with random headings (docs/fusion.md)."
+        ),
+        "robots": [
+            {"id": str(k + 1), "pose": [x, y, yaw], "type": "type1"}
+            for k, ((x, y), yaw) in enumerate(zip(points, yaws, strict=True))
+        ],
+        "sim": {"duration_s": 60},
+    }
+
+
 def _static(name: str, focus: list[str], duration_s: float) -> dict[str, Any]:
     data = _example(name)
     data["sim"] = {"duration_s": duration_s, "focus": focus}
@@ -296,6 +349,8 @@ BUILTIN: dict[str, Any] = {
     "type1-7-square": _type1_7_square,
     "hetero7-square": _hetero7_square,
     "type1-11": _type1_11,
+    "grid3x3": _grid3x3,
+    "random20": _random20,
 }
 
 

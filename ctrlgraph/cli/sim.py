@@ -6,6 +6,12 @@ The experiment and its results document are :mod:`sim_harness.experiment`'s, the
 ``--thesis-protocol`` is the protocol of Table 4 (sections 5.2-5.3): each setting, the min-ID
 anchor and the optimal one, run 5 times for 2 minutes. ``--gross-failures RATE`` turns on the
 perception's gross marker-detection failures (:class:`sim_harness.world.GrossFailures`).
+
+``--compare`` compares two settings on the same trial seeds: ``anchors`` (the default: min-ID
+against optimal, Table 4), ``estimators`` (the tree against the fused estimator, with each
+robot's Cramér-Rao bound, :mod:`sim_harness.bounds`) or ``gating`` (innovation gating off
+against on). ``--estimator``, ``--correct-bias`` and ``--gate`` set every agent's estimator
+(the compared setting overrides its own).
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ from typing import Any
 from ctrlgraph.runtime.options import (
     coordinator_config,
     coordinator_parser,
+    estimator_parser,
+    estimator_settings,
     logging_parser,
     non_negative_float,
     positive_float,
@@ -29,11 +37,21 @@ from ctrlgraph.runtime.options import (
     rerun_target,
 )
 
-__all__ = ["THESIS_DURATION_S", "THESIS_TRIALS", "Progress", "add_commands", "protocol_of"]
+__all__ = [
+    "COMPARISONS",
+    "THESIS_DURATION_S",
+    "THESIS_TRIALS",
+    "Progress",
+    "add_commands",
+    "protocol_of",
+    "settings_of_args",
+]
 
 THESIS_TRIALS = 5  # "Each setting was run 5 times, each trial for two minutes" (5.2, 5.3)
 THESIS_DURATION_S = 120.0
 DEFAULT_TRIALS = 1
+COMPARISONS = ("anchors", "estimators", "gating")
+DEFAULT_GATE = 0.9999  # --compare gating without --gate PROBABILITY
 
 
 def protocol_of(args: argparse.Namespace) -> tuple[bool, int, float | None]:
@@ -57,6 +75,29 @@ def protocol_of(args: argparse.Namespace) -> tuple[bool, int, float | None]:
                 f"setting; {flag} {value:g} contradicts it"
             )
     return True, THESIS_TRIALS, THESIS_DURATION_S
+
+
+def settings_of_args(args: argparse.Namespace) -> list[Any]:
+    """The settings the command line compares (or the one it runs), in order."""
+    from sim_harness.experiment import STRATEGY_KEYS, Setting, settings_of
+
+    agent = estimator_settings(args)
+    mode = args.compare or ("anchors" if args.thesis_protocol else None)
+    strategy = args.strategy
+    if mode == "anchors":
+        return settings_of(["min-id", "optimal"], agent)
+    if mode == "estimators":
+        return [
+            Setting(name, name, strategy, {**agent, "estimator": name})
+            for name in ("tree", "fused")
+        ]
+    if mode == "gating":
+        gate = agent["gate_probability"] or DEFAULT_GATE
+        return [
+            Setting("gate_off", "gate off", strategy, {**agent, "gate_probability": None}),
+            Setting("gate_on", "gate on", strategy, {**agent, "gate_probability": gate}),
+        ]
+    return [Setting(STRATEGY_KEYS[strategy], strategy, strategy, agent)]
 
 
 def _probability(text: str) -> float:
@@ -142,7 +183,7 @@ async def _run(args: argparse.Namespace) -> int:
     except (ScenarioError, PerceptionError, ValueError) as err:
         print(f"ctrlgraph sim: error: {err}", file=sys.stderr)
         return 2
-    strategies = ["min-id", "optimal"] if compare else [args.strategy]
+    settings = settings_of_args(args)
     options = SimOptions(
         duration_s=duration if duration is not None else scenario.duration_s,
         rtf=args.rtf,
@@ -168,10 +209,10 @@ async def _run(args: argparse.Namespace) -> int:
             dims=world.dims,
             places={v: (p.x_m, p.y_m, p.z_m) for v, p in world.initial.items()},
         )
-    progress = Progress(len(strategies) * trials)
+    progress = Progress(len(settings) * trials)
     document = await run_experiment(
         scenario,
-        strategies=strategies,
+        settings=settings,
         trials=trials,
         seed=args.seed,
         options=options,
@@ -180,6 +221,17 @@ async def _run(args: argparse.Namespace) -> int:
         trial_done=progress.trial_done,
     )
     document["protocol"] = "thesis" if args.thesis_protocol else "custom"
+    if args.compare == "estimators":
+        from sim_harness.bounds import scenario_bound
+
+        anchor = document["anchors"].get("fused") or document["anchors"].get("tree")
+        if anchor is not None:
+            bound = scenario_bound(scenario, anchor, rate_hz=args.rate, seed=args.seed)
+            bound["basis"] = (
+                "the tracks' steady-state covariances at the scenario's start, from ground truth "
+                "and the sensor models"
+            )
+            document["bound"] = bound
     document["perception"] = {"gross_failures": None if gross is None else gross.to_dict()}
     if args.thesis_protocol:
         print(
@@ -192,6 +244,9 @@ async def _run(args: argparse.Namespace) -> int:
             f"{gross.min_m:g}-{gross.max_m:g} m for {gross.duration_s:g} s"
         )
     print(report.table(scenario, document))
+    for text in (report.bounds(document), report.costs(document) if args.compare else ""):
+        if text:
+            print(text)
     for text in (report.timelines(scenario, document), report.anchor_changes(scenario, document)):
         if text:
             print(text)
@@ -199,7 +254,7 @@ async def _run(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(document, indent=2, allow_nan=False))
         print(f"\nresults: {args.json}")
     if recorder is not None:
-        if compare:
+        if args.compare in (None, "anchors") and compare:
             recorder.log_comparison(document["robots"])
         recorder.rec.flush()
         recorder.rec.disconnect()
@@ -237,14 +292,25 @@ def add_commands(commands: Any) -> None:
     """Register ``ctrlgraph sim``."""
     sim = commands.add_parser(
         "sim",
-        parents=[coordinator_parser(), rerun_parser(), logging_parser("warning")],
+        parents=[
+            coordinator_parser(),
+            estimator_parser(),
+            rerun_parser(),
+            logging_parser("warning"),
+        ],
         help="run a thesis scenario (or your own) and measure errors",
     )
     sim.add_argument(
         "scenario", metavar="SCENARIO|FILE", help="a built-in scenario or a scenario file"
     )
     sim.add_argument(
-        "--compare", action="store_true", help="min-ID anchor vs optimal anchor (both strategies)"
+        "--compare",
+        nargs="?",
+        const="anchors",
+        default=None,
+        choices=COMPARISONS,
+        help="compare two settings on the same seeds: anchors (default: min-ID vs optimal), "
+        "estimators (tree vs fused, with the Cramér-Rao bound), gating (gate off vs on)",
     )
     sim.add_argument(
         "--thesis-protocol",

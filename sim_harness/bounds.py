@@ -1,0 +1,117 @@
+"""The Cramér-Rao bound of a simulated team, offline, for ``ctrlgraph sim --compare estimators``.
+
+From ground truth and the sensor models only (no run needed): every detection the world would
+produce at time 0 (:class:`sim_harness.world.World`, the public
+:func:`coordinator.sensors.detection_covariance`), turned to north with the compass noise
+(:func:`agent.tracking.rotate_to_north`), then filtered the way an agent filters it -- the
+bound is of the measurements the estimator actually fuses, the tracks' steady-state
+covariances, not one detection's (docs/fusion.md) -- and solved by :func:`coordinator.crlb.crlb`.
+
+The tracks' steady state is the constant-velocity Kalman filter of :mod:`agent.tracking`
+iterated on its covariance alone (the Riccati recursion, every track at once) at the
+detection rate. It is the bound of an unbiased estimator: uncorrected sensor bias (run without
+``--correct-bias``) is beyond it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.tracking import DEFAULT_ACCEL_STD, rotate_to_north
+from coordinator.crlb import RelativeMeasurement, crlb, fused_anchor
+from sim_harness.scenarios import Scenario
+from sim_harness.world import World, body_offset
+
+__all__ = ["scenario_bound", "steady_track_covariances"]
+
+FloatArray = npt.NDArray[np.float64]
+
+_INITIAL_VELOCITY_VAR = 1.0  # agent.tracking's
+
+
+def steady_track_covariances(
+    detection_covariances: FloatArray,
+    rate_hz: float,
+    *,
+    accel_std: float = DEFAULT_ACCEL_STD,
+    seconds: float = 30.0,
+) -> FloatArray:
+    """The position covariance of a track after ``seconds`` of detections at ``rate_hz``.
+
+    ``detection_covariances`` is ``(n, d, d)``: one detection covariance (compass frame) per
+    track; the answer has the same shape. The recursion is :class:`agent.tracking.NeighbourTrack`'s
+    (checked against it in ``tests/unit/test_fusion_agent.py``).
+    """
+    r = np.asarray(detection_covariances, dtype=np.float64)
+    n, d, _ = r.shape
+    dt = 1.0 / rate_hz
+    eye = np.eye(d)
+    f = np.block([[eye, dt * eye], [np.zeros((d, d)), eye]])
+    q = accel_std**2
+    qm = np.block([[eye * q * dt**3 / 3, eye * q * dt**2 / 2], [eye * q * dt**2 / 2, eye * q * dt]])
+    h = np.hstack([eye, np.zeros((d, d))])
+    p = np.zeros((n, 2 * d, 2 * d))
+    p[:, :d, :d] = r
+    p[:, d:, d:] = eye * _INITIAL_VELOCITY_VAR
+    identity = np.eye(2 * d)
+    for _ in range(max(1, round(seconds * rate_hz))):
+        p = f @ p @ f.T + qm
+        s = h @ p @ h.T + r
+        k = p @ h.T @ np.linalg.inv(s)
+        a = identity - k @ h
+        p = a @ p @ np.swapaxes(a, 1, 2) + k @ r @ np.swapaxes(k, 1, 2)  # Joseph form
+    block = p[:, :d, :d]
+    return np.asarray(0.5 * (block + np.swapaxes(block, 1, 2)), dtype=np.float64)
+
+
+def scenario_bound(
+    scenario: Scenario,
+    anchor: str,
+    *,
+    rate_hz: float = 10.0,
+    accel_std: float = DEFAULT_ACCEL_STD,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """``sqrt(trace(CRLB))`` per robot (metres) in ``anchor``'s frame, at the scenario's start.
+
+    Robots not connected to ``anchor`` through any measurement have no bound (left out). Also
+    the fused-mean and fused-max anchors of the same measurements
+    (:func:`coordinator.crlb.fused_anchor`), to report where they differ from ``anchor``.
+    """
+    world = World(scenario.team, seed=seed, motion=scenario.motion, dims=scenario.dims)
+    keys: list[tuple[str, str, str]] = []
+    offsets: list[FloatArray] = []
+    covariances: list[FloatArray] = []
+    for robot in world.robots:
+        me = world.poses[robot]
+        for detection in world.detections(robot, 0.0).detections:
+            true = body_offset(me, world.poses[detection.target], world.dims)
+            offset, covariance = rotate_to_north(
+                true, np.asarray(detection.covariance), me.yaw_rad, world.compass_std_rad
+            )
+            keys.append((robot, detection.target, detection.config))
+            offsets.append(offset)
+            covariances.append(covariance)
+    if not keys:
+        return {"anchor": anchor, "robots": {}}
+    steady = steady_track_covariances(np.stack(covariances), rate_hz, accel_std=accel_std)
+    measurements = [
+        RelativeMeasurement(source, target, steady[k], offsets[k], config)
+        for k, (source, target, config) in enumerate(keys)
+    ]
+    bound = crlb(measurements, anchor, robots=world.robots)
+    best = {
+        criterion: fused_anchor(measurements, world.robots, criterion=criterion).anchor
+        for criterion in ("mean", "max")
+    }
+    return {
+        "anchor": anchor,
+        "measurements": len(measurements),
+        "robots": {r: math.sqrt(float(np.trace(c))) for r, c in sorted(bound.items())},
+        # The anchors minimising the mean / largest posterior variance under fusion (exact).
+        "fused_anchor": best,
+    }
