@@ -77,6 +77,7 @@ from protocol.messages import (
     MAX_ROBOTS,
     MAX_TERM,
     ControlGraphMessage,
+    EdgeReport,
     Edges,
     FrameInfo,
     ParentLink,
@@ -152,7 +153,8 @@ CoordinatorEvent = (
     Tick | EdgesReceived | RobotsChanged | CoordinatorsChanged | ControlGraphSeen | StartupDone
 )
 
-_Structure = tuple[frozenset[str], frozenset[tuple[str, str, str]]]
+# The members and each member's valid (target, config) pairs (members without any left out).
+_Structure = tuple[frozenset[str], dict[str, frozenset[tuple[str, str]]]]
 # Per edge (robot, target, config): its folded (weight, tiebreak), or None if it cannot be folded.
 _Weights = dict[tuple[str, str, str], tuple[float, float] | None]
 
@@ -189,7 +191,10 @@ class CoordinatorCore:
         self.current: ControlGraphMessage | None = None
         self.result: ControlGraph | None = None
         self.snapshot: bytes | None = None  # what the queryable serves (read from Zenoh threads)
-        self._structure: _Structure | None = None
+        self._structure: _Structure | None = None  # as of the last recomputation
+        self._pairs_members: frozenset[str] | None = None  # the members _pairs_of is for
+        self._pairs_of: dict[str, frozenset[tuple[str, str]]] = {}  # valid pairs, per robot
+        self._differs: set[str] = set()  # robots whose pairs differ from _structure's
         self._weights: _Weights = {}
         self._dirty_since: float | None = None
         self._first_dirty = 0.0
@@ -388,10 +393,15 @@ class CoordinatorCore:
 
     def _monitoring_edges(self, only: str | None = None) -> Iterable[tuple[str, MonitoringEdge]]:
         """Each valid edge (of robot ``only`` if given) as a G_K edge, with its target's kind."""
+        first: dict[tuple[str, str], EdgeReport] = {}
+        held: Edges | None = None
         for robot, target, config, kind, message in self._valid_edges(only):
-            for edge in message.edges:
-                if edge.target == target and edge.config == config:
-                    yield kind, MonitoringEdge(robot, target, config, edge.error, edge.cost)
+            if message is not held:  # the first report of each pair, in one pass per message
+                held, first = message, {}
+                for edge in message.edges:
+                    first.setdefault((edge.target, edge.config), edge)
+            edge = first[(target, config)]
+            yield kind, MonitoringEdge(robot, target, config, edge.error, edge.cost)
 
     def _check(self, now: float, sender: str | None = None) -> None:
         """Mark a recomputation if connectivity or a folded weight changed.
@@ -399,16 +409,60 @@ class CoordinatorCore:
         Connectivity is checked over the whole team; drift only over the edges of ``sender``
         (the robot whose edges just arrived), the only ones that can have moved.
         """
+        self._update_structure(sender)
         if not self.elected:
             return
-        structure: _Structure = (
-            self._members,
-            frozenset((r, t, c) for r, t, c, _, _ in self._valid_edges()),
-        )
-        if structure != self._structure or (
+        if self._structure_changed() or (
             sender is not None and self._drifted(self._current_weights(sender))
         ):
             self._mark(now)
+
+    def _pairs(self, robot: str) -> frozenset[tuple[str, str]]:
+        """``robot``'s valid ``(target, config)`` pairs among the current members."""
+        members = self._members
+        message = self.edges.get(robot)
+        if message is None or robot not in members:
+            return frozenset()
+        return frozenset(
+            (e.target, e.config)
+            for e in message.edges
+            if e.target_kind == "landmark" or e.target in members
+        )
+
+    def _update_structure(self, sender: str | None = None) -> None:
+        """Keep the valid pairs per robot: only ``sender``'s, unless the members changed.
+
+        The structure of the team (its members and every valid edge) is then compared with the
+        one of the last recomputation through the set of robots whose pairs differ from it, in
+        O(one robot's edges) per edges message instead of O(every edge of the team).
+        """
+        if sender is None or self._pairs_members is not self._members:
+            self._pairs_members = self._members
+            self._pairs_of = {r: p for r in self._members if (p := self._pairs(r))}
+            snapshot = self._structure[1] if self._structure is not None else {}
+            self._differs = {
+                r
+                for r in self._pairs_of.keys() | snapshot.keys()
+                if self._pairs_of.get(r) != snapshot.get(r)
+            }
+            return
+        pairs = self._pairs(sender)
+        if pairs:
+            self._pairs_of[sender] = pairs
+        else:
+            self._pairs_of.pop(sender, None)
+        held = self._structure[1].get(sender) if self._structure is not None else None
+        if pairs == (held or frozenset()):
+            self._differs.discard(sender)
+        else:
+            self._differs.add(sender)
+
+    def _structure_changed(self) -> bool:
+        """Whether the members or any valid edge differ from the last recomputation's."""
+        if self._structure is None:
+            return True
+        members = self._structure[0]
+        return bool(self._differs) or (members is not self._members and members != self._members)
 
     def _mark(self, now: float) -> None:
         """Trailing debounce: recompute once changes stop for ``debounce_s`` (at most 4x later)."""
@@ -514,10 +568,9 @@ class CoordinatorCore:
         return MonitoringMultigraph(vertices.values(), edges)
 
     def _recompute(self, now: float, out: list[Publish | LogLine]) -> None:
-        self._structure = (
-            self._members,
-            frozenset((r, t, c) for r, t, c, _, _ in self._valid_edges()),
-        )
+        self._update_structure()
+        self._structure = (self._members, dict(self._pairs_of))
+        self._differs = set()
         self._weights = self._current_weights()
         if not self._members:
             return
