@@ -111,6 +111,7 @@ class ChaosConfig:
     rejoin_deadline_s: float = 30.0
     hold_scale: float = 1.0  # shorter faults for the test suite's case
     code: Path | None = None  # run the team from this copy of the code (default: this tree)
+    faults: tuple[str, ...] = FAULTS  # the fault types to draw from
     log: Callable[[str], None] = print
 
 
@@ -561,7 +562,7 @@ class Chaos:
             if config.episodes is None and time.time() - chaos_start >= config.duration_s:
                 break
             if not order:
-                order = list(FAULTS)
+                order = list(config.faults)
                 self.rng.shuffle(order)
             fault = order.pop(0)
             number += 1
@@ -805,6 +806,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--lease-ms", type=int, default=1000)
     parser.add_argument("--hold-scale", type=float, default=1.0)
+    parser.add_argument(
+        "--faults", default=",".join(FAULTS), help=f"comma-separated, of {', '.join(FAULTS)}"
+    )
     parser.add_argument("--out", type=Path, default=None, help="logs (default out/chaos-SEED)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     parser.add_argument(
@@ -821,7 +825,13 @@ def main(argv: list[str]) -> int:
     code = None
     if args.code is not None:
         code = export_revision(args.code, out_dir / f"code-{args.code}")
+    faults = tuple(f.strip() for f in args.faults.split(",") if f.strip())
+    unknown = [f for f in faults if f not in FAULTS]
+    if unknown or not faults:
+        print(f"bench chaos: unknown fault {unknown} (choose from {', '.join(FAULTS)})")
+        return 2
     config = ChaosConfig(
+        faults=faults,
         code=code,
         robots=args.robots,
         duration_s=args.duration,

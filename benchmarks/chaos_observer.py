@@ -318,6 +318,8 @@ class Observer:
             self.bump("pose: fields")
             return
         self.bump("poses")
+        if "term" not in body or (term == 0 and self.followed is not None and self.followed.term):
+            self.bump("poses without a term")
         self.poses[robot] = PoseSeen(now, state, parent, frame, term, epoch)
         if state == "aligned":
             self.unaligned_since.pop(robot, None)
@@ -429,7 +431,8 @@ class Observer:
             graph = self.followed
             if graph is None or set(graph.members) != self.expected:
                 return False
-            return all((p.term, p.epoch) == (graph.term, graph.epoch) for p in poses.values())
+            # A pose without a term (a v1 agent) names its graph by the epoch alone.
+            return all(p.epoch == graph.epoch and p.term in (0, graph.term) for p in poses.values())
         for side in self.partition:
             here = [poses[r] for r in side if r in poses]
             if len({(p.term, p.epoch) for p in here}) > 1:
