@@ -425,6 +425,8 @@ class ZenohTransport:
                 if payload is not None:
                     query.reply(key, payload)
             except Exception as err:
+                if self._closed:
+                    return  # a query that raced our own close (zenoh: "session closed")
                 kind = type(err).__name__
                 failures[kind] += 1
                 if failures[kind] == 1:  # once per kind, not per query
