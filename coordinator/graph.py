@@ -261,24 +261,28 @@ class MonitoringMultigraph:
         return ordered, index
 
     @classmethod
-    def from_columns(cls, vertices: Iterable[Vertex], columns: EdgeColumns) -> MonitoringMultigraph:
+    def from_columns(
+        cls, vertices: Iterable[Vertex], columns: EdgeColumns, *, checked: bool = False
+    ) -> MonitoringMultigraph:
         """The same multigraph as ``MonitoringMultigraph(vertices, edges)``, edges in columns.
 
         Validated in bulk (the same rules as the constructor; a :class:`GraphError` names the
         first offending edge in the given order) and kept as columns: :func:`fold` reads them
-        directly, :attr:`edges` builds the objects on first use.
+        directly, :attr:`edges` builds the objects on first use. ``checked`` says the caller
+        has already checked the edge rules against these very vertices (the team file's bulk
+        path does): only the vertices are checked then.
         """
         self = cls.__new__(cls)
         ordered, index = cls._checked_vertices(vertices)
         rank = {vertex_id: k for k, vertex_id in enumerate(index)}
         robots = {v.id for v in ordered if v.is_robot}
-        triples = list(zip(columns.source, columns.target, columns.config, strict=True))
-        bad = (
+        count = len(columns)
+        bad = not checked and (
             not set(columns.source) <= robots
             or not set(columns.target) <= index.keys()
             or "" in set(columns.config)
             or any(map(str.__eq__, columns.source, columns.target))
-            or len(set(triples)) != len(triples)
+            or len(set(zip(columns.source, columns.target, columns.config, strict=True))) != count
         )
         if bad:  # the constructor's per-edge checks name the first offending edge
             cls(ordered, (columns.edge(k) for k in range(len(columns))))
@@ -287,9 +291,9 @@ class MonitoringMultigraph:
         config_rank = {c: k for k, c in enumerate(configs)}
         order = np.lexsort(
             (
-                np.fromiter(map(config_rank.__getitem__, columns.config), np.int64, len(triples)),
-                np.fromiter(map(rank.__getitem__, columns.target), np.int64, len(triples)),
-                np.fromiter(map(rank.__getitem__, columns.source), np.int64, len(triples)),
+                np.fromiter(map(config_rank.__getitem__, columns.config), np.int64, count),
+                np.fromiter(map(rank.__getitem__, columns.target), np.int64, count),
+                np.fromiter(map(rank.__getitem__, columns.source), np.int64, count),
             )
         )
         self._vertices = tuple(ordered)

@@ -147,27 +147,31 @@ _PLAIN_NUMBERS: frozenset[type] = frozenset({float, int})
 
 
 def _bulk_column(specs: list[Any]) -> DistributionColumn | None:
-    """One component's distributions over every edge as a column, or ``None`` if unsure."""
+    """One component's distributions over every edge as a column, or ``None`` if unsure.
+
+    Each spec must hold exactly ``dist`` and its kind's fields: every spec has that many keys
+    and each of them is read (a missing one is a ``KeyError``), so no per-spec key set is built.
+    """
     if set(map(type, specs)) != {dict}:
         return None
-    shapes = set(map(tuple, specs))
-    if len(shapes) != 1:
+    try:
+        kinds = set(map(itemgetter("dist"), specs))
+    except KeyError:
         return None
-    shape = next(iter(shapes))
-    if "dist" not in shape:
-        return None
-    kinds = set(map(itemgetter("dist"), specs))
     if len(kinds) != 1:
         return None
     kind = next(iter(kinds))
     if not isinstance(kind, str) or kind not in _COLUMN_FIELDS:
         return None
     fields = _COLUMN_FIELDS[kind]
-    if sorted(shape) != sorted(("dist", *fields)):
+    if set(map(len, specs)) != {1 + len(fields)}:
         return None
     params = []
     for name in fields:
-        values = list(map(itemgetter(name), specs))
+        try:
+            values = list(map(itemgetter(name), specs))
+        except KeyError:
+            return None
         if not set(map(type, values)) <= _PLAIN_NUMBERS:  # exact types: no bool, no str
             return None
         try:
@@ -185,17 +189,21 @@ def _bulk_column(specs: list[Any]) -> DistributionColumn | None:
 
 
 def _bulk_components(maps: list[Any], *, required: bool) -> dict[str, DistributionColumn] | None:
-    if set(map(type, maps)) != {dict}:
+    if not maps or set(map(type, maps)) != {dict}:
         return None
-    names = set(map(tuple, maps))
-    if len(names) != 1:
+    shared = tuple(maps[0])
+    # The same names in every map: as many keys as the first, and each of its names present.
+    if set(map(len, maps)) != {len(shared)}:
         return None
-    shared = next(iter(names))
     if (required and not shared) or not all(isinstance(name, str) for name in shared):
         return None
     out: dict[str, DistributionColumn] = {}
     for name in shared:
-        column = _bulk_column(list(map(itemgetter(name), maps)))
+        try:
+            specs = list(map(itemgetter(name), maps))
+        except KeyError:
+            return None
+        column = _bulk_column(specs)
         if column is None:
             return None
         out[name] = column
@@ -206,15 +214,20 @@ def _bulk_edges(entries: list[Any], kinds: Mapping[str, str]) -> EdgeColumns | N
     """Every edge entry validated field by field in bulk, or ``None`` if unsure (see above)."""
     if not entries or set(map(type, entries)) != {dict}:
         return None
-    shapes = set(map(frozenset, entries))
-    if len(shapes) != 1:
-        return None
-    shape = next(iter(shapes))
+    # One shape: as many keys as the first entry, each of its fields read from every entry.
+    shape = frozenset(entries[0])
     if not {"from", "to", "config", "error"} <= shape <= _EDGE_FIELDS:
         return None
-    sources = list(map(itemgetter("from"), entries))
-    targets = list(map(itemgetter("to"), entries))
-    configs = list(map(itemgetter("config"), entries))
+    if set(map(len, entries)) != {len(shape)}:
+        return None
+    try:
+        sources = list(map(itemgetter("from"), entries))
+        targets = list(map(itemgetter("to"), entries))
+        configs = list(map(itemgetter("config"), entries))
+        errors = list(map(itemgetter("error"), entries))
+        costs = list(map(itemgetter("cost"), entries)) if "cost" in shape else None
+    except KeyError:
+        return None
     if set(map(type, sources)) | set(map(type, targets)) | set(map(type, configs)) != {str}:
         return None
     # The vertex ids are validated key chunks already: belonging to them validates an id.
@@ -225,14 +238,10 @@ def _bulk_edges(entries: list[Any], kinds: Mapping[str, str]) -> EdgeColumns | N
         return None
     if len(set(zip(sources, targets, configs, strict=True))) != len(entries):
         return None
-    error = _bulk_components(list(map(itemgetter("error"), entries)), required=True)
+    error = _bulk_components(errors, required=True)
     if error is None:
         return None
-    cost = (
-        _bulk_components(list(map(itemgetter("cost"), entries)), required=False)
-        if "cost" in shape
-        else {}
-    )
+    cost = {} if costs is None else _bulk_components(costs, required=False)
     if cost is None:
         return None
     return EdgeColumns(tuple(sources), tuple(targets), tuple(configs), error, cost)
@@ -351,7 +360,7 @@ def parse_team(data: Any, *, source: str = "<memory>") -> Team:
         graph=(
             MonitoringMultigraph(vertices, edges)
             if columns is None
-            else MonitoringMultigraph.from_columns(vertices, columns)
+            else MonitoringMultigraph.from_columns(vertices, columns, checked=True)
         ),
         robot_types=types,
         explicit_edges=explicit,

@@ -8,8 +8,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import TYPE_CHECKING, Any
+
+# ``select`` is one thread of numpy/scipy work with no BLAS in it: without this, importing
+# numpy starts OpenBLAS's thread pool, ~60-80 ms of CPU for nothing (set before numpy loads,
+# which the import below does; a value the user set is kept).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from ctrlgraph.runtime.options import selection_parser
 
@@ -42,7 +48,12 @@ def add_commands(commands: Any) -> None:
         help="report exact figures for every vertex (all), only those that can win (winners), "
         f"or all up to {EVALUATE_ALL_MAX_VERTICES} vertices (auto, default)",
     )
-    select.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    select.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object on stdout (indented up to "
+        f"{EVALUATE_ALL_MAX_VERTICES} vertices, on one line above: much quicker to write)",
+    )
     select.set_defaults(handler=_select)
 
 
@@ -142,8 +153,9 @@ def _select(args: argparse.Namespace) -> int:
     if args.json:
         document: dict[str, Any] = {"team": team.name, **control.to_json()}
         document["bounds"] = [str(b) for b in args.bound]
-        json.dump(document, sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
+        # json.dumps without an indent runs the C encoder (~3x quicker on a 3000-robot team).
+        indent = 2 if len(team.graph) <= EVALUATE_ALL_MAX_VERTICES else None
+        sys.stdout.write(json.dumps(document, indent=indent, allow_nan=False) + "\n")
     else:
         _print_report(team, control, tuple(args.bound))
     return 0
