@@ -281,6 +281,35 @@ async def test_a_stolen_robot_certificate_speaks_only_for_its_own_robot(
         await thief.close()
 
 
+def stock_graph(directory: Path, endpoint: str, team: str, timeout_s: float) -> object:
+    """The current graph as a stock Zenoh + msgpack client reads it with the observer's files."""
+    import json
+
+    import msgpack
+    import zenoh
+
+    config = zenoh.Config.from_file(str(directory / "observer.json5"))
+    for name in (
+        "root_ca_certificate",
+        "listen_certificate",
+        "listen_private_key",
+        "connect_certificate",
+        "connect_private_key",
+    ):  # stock zenoh: paths from cwd
+        path = json.loads(config.get_json(f"transport/link/tls/{name}"))
+        config.insert_json5(f"transport/link/tls/{name}", json.dumps(str(directory / path)))
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    config.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0"]))
+    deadline = time.monotonic() + timeout_s
+    with zenoh.open(config) as session:
+        while time.monotonic() < deadline:
+            for reply in session.get(f"ctrlgraph/{team}/control_graph/*", timeout=2.0):
+                if reply.ok is not None:
+                    return msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
+            time.sleep(0.1)
+    return None
+
+
 @pytest.mark.slow
 async def test_a_stolen_robot_certificate_cannot_announce_for_the_coordinator(
     secure_team: SecureRun,
@@ -289,6 +318,10 @@ async def test_a_stolen_robot_certificate_cannot_announce_for_the_coordinator(
     await run.wait(aligned, ALIGN_S, "the secure team aligned (anchor 3)")
     elected = run.view.coordinator
     assert elected == "1"
+    # a stock Zenoh + msgpack client with an observer's certificate reads the current graph
+    envelope = await asyncio.to_thread(stock_graph, run.directory, run.endpoint, run.team, 30.0)
+    assert isinstance(envelope, dict) and envelope["kind"] == "control_graph", envelope
+    assert envelope["body"]["coordinator"] == "1" and envelope["body"]["anchor"] == "3"
     thief = await open_transport(
         ZenohOptions(
             listen=("tls/127.0.0.1:0",),
