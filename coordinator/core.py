@@ -64,6 +64,7 @@ from coordinator.control_graph import (
     ControlGraph,
     control_graph_from_folded,
 )
+from coordinator.crlb import FUSED_CRITERIA, FusedCriterionName, fused_control_graph
 from coordinator.folding import Bound, FoldError, Objective, edge_weights, fold, within_bounds
 from coordinator.graph import MonitoringEdge, MonitoringMultigraph, Vertex
 from coordinator.risk import RiskPolicy
@@ -114,7 +115,7 @@ class CoordinatorConfig:
     team: str
     candidate_id: str
     objective: Objective = field(default_factory=Objective)
-    criterion: Criterion = "mean"
+    criterion: Criterion | FusedCriterionName = "mean"
     policy: RiskPolicy = field(default_factory=RiskPolicy)
     strategy: AnchorStrategy = "optimal"
     debounce_s: float = 0.015
@@ -611,10 +612,28 @@ class CoordinatorCore:
             "policy": config.policy,
             "strategy": config.strategy,
         }
-        result = control_graph_from_folded(graph, **options)  # type: ignore[arg-type]
+        if config.criterion in FUSED_CRITERIA:  # docs/fusion.md, the fused anchor
+            options.pop("criterion")
+            selection = fused_control_graph(graph, config.criterion, **options)  # type: ignore[arg-type]
+            result = selection.control_graph
+            note = (
+                f"{config.criterion} anchor {result.anchor}"
+                + (
+                    f" (the path-sum anchor: {selection.path_sum_anchor})"
+                    if selection.differs
+                    else ""
+                )
+                + (f"; {selection.note}" if selection.note else "")
+            )
+            if note != getattr(self, "_fused_note", None):
+                self._fused_note = note
+                out.append(LogLine("info", note))
+        else:
+            result = control_graph_from_folded(graph, **options)  # type: ignore[arg-type]
         previous = self.current.anchor if self.current is not None else None
         if (
             config.strategy == "optimal"
+            and config.criterion not in FUSED_CRITERIA
             and config.hysteresis > 0  # 0 is Algorithm 1: always GetBestAnchor's choice
             and previous is not None
             and previous != result.anchor
