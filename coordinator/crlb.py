@@ -50,23 +50,28 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from coordinator.anchor import TIE_RTOL
-from coordinator.control_graph import ControlGraph
+from coordinator.control_graph import AnchorStrategy, ControlGraph, control_graph_from_folded
+from coordinator.folding import FoldedGraph, Objective
 from coordinator.graph import MonitoringEdge, MonitoringMultigraph, WorldPose
 from protocol.ids import natural_key, natural_sorted
 
 __all__ = [
     "DENSE_LIMIT",
+    "FUSED_CRITERIA",
     "AnchorComparison",
     "EdgeCovariance",
     "FusedAnchor",
     "FusedCandidate",
     "FusedCriterion",
+    "FusedCriterionName",
+    "FusedSelection",
     "RelativeMeasurement",
     "Solution",
     "compare_with_path_sum",
     "components",
     "crlb",
     "fused_anchor",
+    "fused_control_graph",
     "information_matrix",
     "solve",
     "team_measurements",
@@ -76,6 +81,9 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 FusedCriterion = Literal["mean", "max"]
+FusedCriterionName = Literal["fused-mean", "fused-max"]
+"""``--criterion fused-mean|fused-max``: the live coordinator's fused anchor."""
+FUSED_CRITERIA: tuple[str, ...] = ("fused-mean", "fused-max")
 
 DENSE_LIMIT = 1500
 """Unknowns (robots x dims) up to which :func:`solve` factorises ``H`` densely (Cholesky);
@@ -657,3 +665,80 @@ def compare_with_path_sum(fused: FusedAnchor, control: ControlGraph) -> AnchorCo
         fused_value=value(fused.anchor),
         path_sum_value=value(control.anchor),
     )
+
+
+# -- the live coordinator's fused anchor --------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FusedSelection:
+    """What :func:`fused_control_graph` chose and what the path-sum rule would have."""
+
+    control_graph: ControlGraph
+    fused: FusedAnchor | None
+    path_sum_anchor: str
+    note: str | None
+    """Why the path-sum anchor was kept, if it was."""
+
+    @property
+    def differs(self) -> bool:
+        """Whether the fused anchor is not the thesis's path-sum choice."""
+        return self.control_graph.anchor != self.path_sum_anchor
+
+
+def fused_control_graph(
+    graph: FoldedGraph,
+    criterion: FusedCriterionName,
+    *,
+    objective: Objective | None = None,
+    strategy: AnchorStrategy = "optimal",
+    **options: object,
+) -> FusedSelection:
+    """The control graph whose anchor minimises the mean (max) posterior variance under fusion.
+
+    The coordinator knows each edge's folded error ``w`` (metres, the expected error magnitude)
+    but not its direction, so each edge is taken as an isotropic measurement of variance
+    ``w^2`` (per coordinate: the argmin does not depend on the dimension) -- the fused anchor is
+    exact for that model (:func:`fused_anchor`), not for the anisotropic detection covariances
+    (``ctrlgraph sim --compare estimators`` reports the anchor of those). The tree is then the
+    path-sum rule's shortest-path tree from that anchor, the bootstrap and fallback of fused
+    agents. The path-sum anchor is kept when the fused one's tree would reach fewer robots (the
+    tree needs robots *sensing* their parents, fusion does not), with the objective not an
+    accumulating error, or with the ``min-id`` strategy.
+    """
+    base: FusedCriterion = "mean" if criterion == "fused-mean" else "max"
+    objective = objective or Objective()
+    path_sum = control_graph_from_folded(
+        graph, objective=objective, criterion=base, strategy=strategy, **options  # type: ignore[arg-type]
+    )
+    if strategy != "optimal" or objective.kind != "error" or not objective.accumulating:
+        note = "the fused criterion needs the error objective and the optimal strategy"
+        return FusedSelection(path_sum, None, path_sum.anchor, note)
+    measurements = [
+        RelativeMeasurement(
+            graph.ids[int(d)],
+            graph.ids[int(s)],
+            np.array([[max(float(w), 1e-6) ** 2]]),
+            None,
+            graph.config[k],
+        )
+        for k, (s, d, w) in enumerate(zip(graph.src, graph.dst, graph.weight, strict=True))
+    ]
+    robots = [v for v, r in zip(graph.ids, graph.is_robot.tolist(), strict=True) if r]
+    if not measurements:
+        return FusedSelection(path_sum, None, path_sum.anchor, "no edges")
+    fused = fused_anchor(measurements, robots, criterion=base)
+    if fused.anchor == path_sum.anchor:
+        return FusedSelection(path_sum, fused, path_sum.anchor, None)
+    chosen = control_graph_from_folded(
+        graph,
+        objective=objective,
+        criterion=base,
+        strategy=strategy,
+        anchor=fused.anchor,
+        **options,  # type: ignore[arg-type]
+    )
+    if len(chosen.frames[0].members) < len(path_sum.frames[0].members):
+        note = f"the tree of fused anchor {fused.anchor} reaches fewer robots"
+        return FusedSelection(path_sum, fused, path_sum.anchor, note)
+    return FusedSelection(chosen, fused, path_sum.anchor, None)

@@ -142,8 +142,12 @@ def _policy(text: str) -> RiskPolicy:
 # -- anchor selection: select, sim, agent, coordinator, up ------------------------------------
 
 
-def selection_parser() -> argparse.ArgumentParser:
-    """``--objective --non-accumulating --criterion --policy --strategy --bound``."""
+def selection_parser(*, fused: bool = False) -> argparse.ArgumentParser:
+    """``--objective --non-accumulating --criterion --policy --strategy --bound``.
+
+    ``fused``: ``--criterion`` also offers ``fused-mean`` and ``fused-max`` (the live
+    coordinator's fused anchor, docs/fusion.md).
+    """
     parser = argparse.ArgumentParser(add_help=False)
     group = parser.add_argument_group("anchor selection")
     objective: Objective = _default(CoordinatorConfig, "objective")
@@ -160,12 +164,22 @@ def selection_parser() -> argparse.ArgumentParser:
         help="the factor does not add up along chains (e.g. power): minimum arborescence",
     )
     criterion: Criterion = _default(CoordinatorConfig, "criterion")
+    choices: tuple[str, ...] = get_args(Criterion)
+    fused_help = ""
+    if fused:
+        from coordinator.crlb import FUSED_CRITERIA
+
+        choices += FUSED_CRITERIA
+        fused_help = (
+            "; fused-mean / fused-max: the anchor minimising the mean / largest posterior "
+            "variance under the fused estimator"
+        )
     group.add_argument(
         "--criterion",
-        choices=get_args(Criterion),
+        choices=choices,
         default=criterion,
         help=f"mean (S_v) or max (M_v) accumulated value; for a non-accumulating objective "
-        f"the tree's total or its largest edge (bottleneck) (default {criterion})",
+        f"the tree's total or its largest edge (bottleneck){fused_help} (default {criterion})",
     )
     policy: RiskPolicy = _default(CoordinatorConfig, "policy")
     group.add_argument(
@@ -196,7 +210,7 @@ def selection_parser() -> argparse.ArgumentParser:
 
 def coordinator_parser() -> argparse.ArgumentParser:
     """:func:`selection_parser`'s flags plus ``--hysteresis --debounce-ms --drift-threshold``."""
-    parser = argparse.ArgumentParser(add_help=False, parents=[selection_parser()])
+    parser = argparse.ArgumentParser(add_help=False, parents=[selection_parser(fused=True)])
     group = parser.add_argument_group("coordinator")
     hysteresis: float = _default(CoordinatorConfig, "hysteresis")
     group.add_argument(

@@ -478,3 +478,47 @@ def test_a_partitioned_team_competes_on_the_robots_reached() -> None:
         fused_anchor(measurements, ["1"], criterion="median")
     with pytest.raises(ValueError, match="candidates"):
         fused_anchor(measurements, ["1"], candidates=["nobody"])
+
+
+def test_the_live_coordinators_fused_anchor_on_the_folded_graph() -> None:
+    """``--criterion fused-max`` on the chain above: the folded errors as isotropic variances."""
+    from coordinator.crlb import fused_control_graph
+    from coordinator.folding import Objective, fold
+
+    graph, _ = explicit_team(
+        {("1", "2"): 2.0, ("2", "3"): 1.0, ("3", "4"): 1.0, ("4", "5"): 1.0, ("5", "6"): 1.0}
+    )
+    folded = fold(graph)
+    chosen = fused_control_graph(folded, "fused-max")
+    assert (chosen.control_graph.anchor, chosen.path_sum_anchor) == ("2", "3")
+    assert chosen.differs and chosen.note is None and chosen.fused is not None
+    # The tree from the fused anchor: every robot reached, its chain towards 2.
+    tree = chosen.control_graph
+    assert set(tree.robots) == {"1", "2", "3", "4", "5", "6"}
+    assert tree.parents["3"].parent == "2" and tree.parents["1"].parent == "2"
+    # fused-mean agrees with the path sum on a tree (the median), so nothing changes.
+    same = fused_control_graph(folded, "fused-mean")
+    assert not same.differs and same.control_graph.anchor == build_control_graph(graph).anchor
+    # Not with another objective or the min-id strategy: the path-sum result, with a note.
+    by_hops = Objective("hops")
+    hops = fused_control_graph(fold(graph, by_hops), "fused-max", objective=by_hops)
+    assert hops.fused is None and hops.note is not None and not hops.differs
+    assert fused_control_graph(folded, "fused-max", strategy="min-id").control_graph.anchor == "1"
+
+
+def test_a_fused_anchor_nobody_senses_keeps_the_path_sum_tree() -> None:
+    """Robot 9 senses two robots but nobody senses it: no tree can hang from it."""
+    from coordinator.crlb import fused_control_graph
+    from coordinator.folding import fold
+
+    monitoring = [
+        MonitoringEdge("9", "1", "x", error={"range": Constant(0.01)}),
+        MonitoringEdge("9", "2", "x", error={"range": Constant(0.01)}),
+        MonitoringEdge("1", "2", "x", error={"range": Constant(1.0)}),
+        MonitoringEdge("2", "1", "x", error={"range": Constant(1.0)}),
+    ]
+    graph = MonitoringMultigraph([Vertex(v) for v in ("1", "2", "9")], monitoring)
+    chosen = fused_control_graph(fold(graph), "fused-mean")
+    assert chosen.fused is not None and chosen.fused.anchor == "9"
+    assert chosen.control_graph.anchor == chosen.path_sum_anchor != "9"
+    assert "reaches fewer robots" in (chosen.note or "")
