@@ -203,8 +203,10 @@ def plan_up(args: argparse.Namespace, team: Team, *, seed_endpoint: str) -> UpPl
     )
     # --secure: every process on its own principal's config (docs/security.md).
     principal = _secure_configs(args)
+    observer_name = ""
     if args.secure is not None:
-        observer = principal(observer, _secure_observer(args))
+        observer_name = _secure_observer(args)
+        observer = principal(observer, observer_name)
     world = world_command(
         args.team_file,
         team=name,
@@ -241,8 +243,10 @@ def plan_up(args: argparse.Namespace, team: Team, *, seed_endpoint: str) -> UpPl
     if args.ros2:
         from ctrlgraph.ros2.commands import ros2_mirror_command
 
+        # The mirror only reads the team (it publishes on ROS): an observer's principal.
+        mirror_zenoh = children if args.secure is None else principal(children, observer_name)
         mirror = ros2_mirror_command(
-            name, zenoh=children, play_perception=True, log_level=args.agent_log_level
+            name, zenoh=mirror_zenoh, play_perception=True, log_level=args.agent_log_level
         )
         commands.append(("ros2", tuple(mirror)))
     return UpPlan(name, seed_endpoint, observer, tuple(commands))
@@ -283,8 +287,6 @@ def _secure_problem(args: argparse.Namespace, team: Team) -> str | None:
     name = args.team or team.name
     if secure.team != name:
         return f"--secure {args.secure}: made for team {secure.team!r}, not {name!r}"
-    if args.ros2:
-        return "--secure with --ros2: the ROS 2 mirror has no principal yet"
     if not secure.observers:
         return f"--secure {args.secure}: has no observer principal for up's own view"
     wanted = [] if args.world_only else [r.id for r in team.graph.robots]

@@ -296,7 +296,6 @@ def test_up_secure_runs_every_process_on_its_own_principal_over_tls(tmp_path: Pa
         ("no-world", [], "no certificate for world"),
         ("ok", ["--listen", "tcp/127.0.0.1:0"], "TLS only"),
         ("ok", ["--seed-endpoint", "tcp/127.0.0.1:7447"], "TLS only"),
-        ("ok", ["--robots", "1,2", "--no-world", "--ros2"], "ROS 2"),
     ],
 )
 def test_careless_up_secure_is_one_line(
