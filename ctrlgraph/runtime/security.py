@@ -471,8 +471,10 @@ def init_team(
         raise SecurityError(f"--out {directory}: exists and is not a directory")
     if (directory / CA_KEY).exists() or (directory / MANIFEST).exists():
         raise SecurityError(f"--out {directory}: already holds a team (remove it first)")
-    directory.mkdir(parents=True, exist_ok=True)
-    os.chmod(directory, 0o700)
+    if directory.exists() and any(directory.iterdir()):
+        raise SecurityError(f"--out {directory}: is not empty (give a new directory)")
+    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.chmod(directory, 0o700)  # also an empty directory that existed: it will hold keys
     secure = SecureTeam(team, tuple(robots), tuple(observers), world, tuple(reserve))
     ca_key, ca_cert = make_ca(team)
     write_key_and_cert(directory, "ca", ca_key, ca_cert)

@@ -198,6 +198,12 @@ def test_init_refuses_to_overwrite_a_team(
     assert main(["secure", "init", str(EXAMPLES / "line3.json"), "--out", str(out)]) == 2
     assert "already holds a team" in capsys.readouterr().err
     assert (out / "ca.key").read_bytes() == key
+    other = tmp_path / "busy"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    assert main(["secure", "init", str(EXAMPLES / "line3.json"), "--out", str(other)]) == 2
+    assert "is not empty" in capsys.readouterr().err
+    assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
 
 
 # -- --config: endpoints inserted, scouting left off, TLS paths beside the file ---------------
