@@ -70,3 +70,26 @@ def test_the_fused_criterion_reaches_every_agent_and_is_not_offered_to_select(
     assert coordinator_config(child, team="t", candidate_id="1") == config
     with pytest.raises(SystemExit):
         build_parser().parse_args(["select", "team.json", "--criterion", criterion])
+
+
+def test_up_passes_the_estimator_flags_to_every_agent() -> None:
+    from coordinator.examples import DIRECTORY
+    from coordinator.teamfile import load_team_file
+    from ctrlgraph.cli.team import plan_up
+    from ctrlgraph.runtime.options import estimator_settings
+
+    team_file = str(DIRECTORY / "zigzag6.json")
+    args = build_parser().parse_args(
+        ["up", team_file, "--estimator", "fused", "--correct-bias", "--gate", "0.999"]
+    )
+    plan = plan_up(args, load_team_file(team_file), seed_endpoint="tcp/127.0.0.1:7000")
+    agents = [command for label, command in plan.commands if label != "world"]
+    assert len(agents) == 6
+    for command in agents:
+        at = command.index("agent")
+        child = build_parser().parse_args(list(command[at:]))
+        assert estimator_settings(child) == {
+            "estimator": "fused",
+            "correct_bias": True,
+            "gate_probability": 0.999,
+        }
