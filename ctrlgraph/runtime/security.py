@@ -376,8 +376,11 @@ def access_control(team: SecureTeam) -> dict[str, Any]:
     }
 
 
-def principal_config(team: SecureTeam, principal: Principal) -> dict[str, Any]:
-    """The complete Zenoh config of ``principal`` (no endpoints; paths relative to its dir)."""
+def principal_config(team: SecureTeam, principal: Principal, *, acl: Any = None) -> dict[str, Any]:
+    """The complete Zenoh config of ``principal`` (no endpoints; paths relative to its dir).
+
+    ``acl`` replaces the ``access_control`` section (default: :func:`access_control`).
+    """
     stem = principal.name
     return {
         "mode": "peer",
@@ -399,22 +402,41 @@ def principal_config(team: SecureTeam, principal: Principal) -> dict[str, Any]:
                 },
             }
         },
-        "access_control": access_control(team),
+        "access_control": access_control(team) if acl is None else acl,
     }
 
 
-def _config_text(team: SecureTeam, principal: Principal) -> str:
+class _Rules:
+    """The ``access_control`` section, encoded once for every principal's file.
+
+    The section grows with the team and ``json.dumps(indent=...)`` is pure Python: encoding it
+    once instead of per principal keeps ``secure init`` of 500 robots at seconds, not a minute.
+    """
+
+    def __init__(self, team: SecureTeam) -> None:
+        text = json.dumps(access_control(team), indent=2)
+        self.text = text.replace("\n", "\n  ")  # indented as a member of the top-level map
+
+
+_PLACEHOLDER = "@access_control@"
+
+
+def _config_text(team: SecureTeam, principal: Principal, rules: _Rules | None = None) -> str:
     head = (
         f"// ctrlgraph team {team.team}: the Zenoh config of {principal.common_name}\n"
         "// (made by ctrlgraph secure; endpoints come from the command line, e.g.\n"
         "//  ctrlgraph agent --config this-file -l tls/0.0.0.0:7447 -e tls/<peer>:7447).\n"
         "// Paths are relative to this file's directory.\n"
     )
-    return head + json.dumps(principal_config(team, principal), indent=2) + "\n"
+    rules = rules or _Rules(team)
+    body = json.dumps(principal_config(team, principal, acl=_PLACEHOLDER), indent=2)
+    return head + body.replace(json.dumps(_PLACEHOLDER), rules.text, 1) + "\n"
 
 
-def _write_config(directory: Path, team: SecureTeam, principal: Principal) -> None:
-    (directory / f"{principal.name}.json5").write_text(_config_text(team, principal))
+def _write_config(
+    directory: Path, team: SecureTeam, principal: Principal, rules: _Rules | None = None
+) -> None:
+    (directory / f"{principal.name}.json5").write_text(_config_text(team, principal, rules))
 
 
 def _write_manifest(directory: Path, team: SecureTeam) -> None:
@@ -478,12 +500,13 @@ def init_team(
     secure = SecureTeam(team, tuple(robots), tuple(observers), world, tuple(reserve))
     ca_key, ca_cert = make_ca(team)
     write_key_and_cert(directory, "ca", ca_key, ca_cert)
+    rules = _Rules(secure)
     for principal in secure.principals():
         key, cert = issue_certificate(
             ca_key, ca_cert, principal.common_name, hosts=hosts, days=days
         )
         write_key_and_cert(directory, principal.name, key, cert)
-        _write_config(directory, secure, principal)
+        _write_config(directory, secure, principal, rules)
     _write_manifest(directory, secure)
     return secure
 
@@ -574,11 +597,12 @@ def add_robot(
     principal = Principal("robot", robot_id)
     key, cert = issue_certificate(ca_key, ca_cert, principal.common_name, hosts=hosts, days=days)
     write_key_and_cert(directory, robot_id, key, cert)
-    _write_config(directory, updated, principal)
+    rules = _Rules(updated)
+    _write_config(directory, updated, principal, rules)
     rewritten: list[str] = []
     if not reserved:
         for other in team.principals():
-            _write_config(directory, updated, other)
+            _write_config(directory, updated, other, rules)
             rewritten.append(f"{other.name}.json5")
     _write_manifest(directory, updated)
     written = (f"{robot_id}.key", f"{robot_id}.pem", f"{robot_id}.json5", MANIFEST)

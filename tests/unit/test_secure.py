@@ -16,6 +16,7 @@ from ctrlgraph.runtime.security import (
     add_robot,
     init_team,
     load_team,
+    principal_config,
 )
 from ctrlgraph.runtime.transport import TransportError
 from ctrlgraph.runtime.zenoh_transport import ZenohOptions
@@ -59,6 +60,9 @@ def test_init_makes_the_same_structure_every_time_with_private_keys(tmp_path: Pa
     assert layouts[0] == expected
     # the same rules in every principal's config, and nothing but the certificates differ
     configs = {s: read_config(tmp_path / "team0" / f"{s}.json5") for s in stems}
+    team = load_team(tmp_path / "team0")
+    for principal in team.principals():  # the file says exactly what principal_config builds
+        assert configs[principal.name] == principal_config(team, principal)
     rules = {json.dumps(c["access_control"], sort_keys=True) for c in configs.values()}
     assert len(rules) == 1
     for stem, config in configs.items():
