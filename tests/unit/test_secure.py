@@ -109,6 +109,8 @@ def test_a_robot_may_speak_only_for_itself_and_an_observer_not_at_all() -> None:
     granted = {(m, k) for r in speak for m in r["messages"] for k in r["key_exprs"]}
     assert all(r["flows"] == ["ingress"] for r in speak)
     assert ("put", "ctrlgraph/demo/robot/2/**") in granted
+    assert ("put", "ctrlgraph/demo/control_graph/2") in granted  # announces only as itself
+    assert ("reply", "ctrlgraph/demo/control_graph/2") in granted
     assert ("liveliness_token", "ctrlgraph/demo/alive/robot/2") in granted
     assert ("liveliness_token", "ctrlgraph/demo/alive/coordinator/2") in granted
     assert not any("/1" in k or "/9" in k for _, k in granted)
