@@ -315,3 +315,23 @@ async def test_a_ca_signed_stranger_links_but_is_denied_everything(
     # and it is told nothing: robot 1's edges reached robot 2, not the stranger
     assert stranger_heard.count(team_key("robot", "1", "edges")) == 0
     assert not any(k.startswith(team_key("robot", "2")) for k in stranger_heard.keys)
+
+
+async def test_a_reserved_robot_admitted_later_joins_nodes_whose_files_never_changed(
+    opened, tmp_path: Path
+) -> None:
+    from ctrlgraph.runtime.security import add_robot
+
+    out = tmp_path / "team"
+    init_team(out, TEAM, ["1", "2"], reserve=["7"])
+    before = (out / "1.json5").read_bytes()
+    seed = endpoint()
+    one = await opened(str(out / "1.json5"), listen=seed)  # opened before 7 exists
+    heard = Heard(one)
+    add_robot(out, "7")
+    assert (out / "1.json5").read_bytes() == before
+    seven = await opened(str(out / "7.json5"), connect=seed)
+    seven.declare_token(team_key("alive", "robot", "7"))
+    await speak(seven, team_key("robot", "7", "pose"), [team_key("robot", "1", "pose")], heard)
+    await until(lambda: team_key("alive", "robot", "7") in heard.alive, "robot 7's token")
+    assert heard.count(team_key("robot", "1", "pose")) == 0  # and still only for itself
