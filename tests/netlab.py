@@ -15,6 +15,8 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
+import time
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -138,6 +140,22 @@ class NetLab:
         _run("ip", "-n", self.ns(host), "route", action, "blackhole", f"{SUBNET}.0.0/16")
         _run("ip", "-n", self.ns("router"), "route", action, "blackhole",
              f"{self.address(host)}/32")  # fmt: skip
+
+    def wait_listening(self, host: str, address: str, port: int, *, timeout_s: float) -> None:
+        """Wait until a TCP connection from ``host`` to ``address:port`` succeeds."""
+        probe = (
+            "import socket,sys\n"
+            "try:\n socket.create_connection((sys.argv[1], int(sys.argv[2])), 1).close()\n"
+            "except OSError:\n sys.exit(1)\n"
+        )
+        deadline = time.monotonic() + timeout_s
+        while True:
+            argv = self.command(host, [sys.executable, "-c", probe, address, str(port)])
+            if subprocess.run(argv, capture_output=True).returncode == 0:
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"nothing listens on {address}:{port} after {timeout_s} s")
+            time.sleep(0.1)
 
     def close(self) -> None:
         """Remove every namespace this lab made (their veths go with them)."""

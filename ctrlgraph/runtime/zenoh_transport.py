@@ -326,7 +326,6 @@ class ZenohTransport:
         self.session = session
         self.loop = loop
         self.dropped: collections.Counter[str] = collections.Counter()
-        self._publishers: dict[str, Any] = {}
         self._declared: list[_Declared] = []
         self._closed = False
         self._drop_logged: set[str] = set()
@@ -352,11 +351,11 @@ class ZenohTransport:
     def publish(self, key: str, payload: bytes) -> None:  # noqa: D102
         if self._closed:
             return
-        publisher = self._publishers.get(key)
-        if publisher is None:
-            publisher = self.session.declare_publisher(key)
-            self._publishers[key] = publisher
-        publisher.put(payload)
+        # Plain puts, not declared publishers: with Zenoh 1.10 a declared publisher's key mapping
+        # towards a peer can go wrong after lossy links re-establish (samples then arrive on
+        # another key, and keep doing so), while a plain put names its key every time
+        # (docs/operations.md, "Lossy links"; tests/system/test_lossy_links.py).
+        self.session.put(key, payload)
 
     def subscribe(  # noqa: D102
         self,
@@ -475,11 +474,6 @@ class ZenohTransport:
         self._closed = True
         for declared in reversed(self._declared):
             declared.close()
-        for publisher in self._publishers.values():
-            try:
-                publisher.undeclare()
-            except Exception as err:
-                log.debug("publisher undeclare failed: %s", err)
         await asyncio.to_thread(self.session.close)
 
 

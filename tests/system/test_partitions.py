@@ -10,6 +10,7 @@ Skipped with the reason where namespaces cannot be made (not root, no iproute2).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -85,6 +86,13 @@ def aligned_in_frame(line: dict, robots: tuple[str, ...], frame: str, fresh_s: f
 
 @pytest.fixture
 def split_team(tmp_path: Path) -> Iterator[tuple[NetLab, Watched, str]]:
+    with running_split_team(tmp_path, LEASE_MS) as running:
+        yield running
+
+
+@contextlib.contextmanager
+def running_split_team(tmp_path: Path, lease_ms: int) -> Iterator[tuple[NetLab, Watched, str]]:
+    """The team of this module's docstring, each process announcing a lease of ``lease_ms``."""
     team_file = examples.path("zigzag6")
     team = f"part{int(time.time() * 1000) % 10**8}"
     lab = NetLab(["A", "B", "C"]).open()
@@ -98,9 +106,12 @@ def split_team(tmp_path: Path) -> Iterator[tuple[NetLab, Watched, str]]:
             team=team,
             seed=0,
             rate_hz=10.0,
-            zenoh=ZenohOptions(listen=(seed,), lease_ms=LEASE_MS),
+            zenoh=ZenohOptions(listen=(seed,), lease_ms=lease_ms),
         )
         procs.append(subprocess.Popen(lab.command("C", world), stdout=log, stderr=log))
+        # An agent whose --connect endpoints all stay silent for 5 s exits (docs/operations.md):
+        # on a loaded machine the world may take longer than that to listen.
+        lab.wait_listening("A", lab.address("C"), 7447, timeout_s=60.0)
         # Each agent listens on a known port and connects (with retry) to the seed and to every
         # other agent: gossip alone does not re-link peers after a partition heals.
         endpoints = {
@@ -111,15 +122,18 @@ def split_team(tmp_path: Path) -> Iterator[tuple[NetLab, Watched, str]]:
             host = "A" if robot in SIDE_A else "B"
             others = tuple(e for r, e in endpoints.items() if r != robot)
             zenoh = ZenohOptions(
-                listen=(endpoints[robot],), connect=(seed, *others), lease_ms=LEASE_MS
+                listen=(endpoints[robot],), connect=(seed, *others), lease_ms=lease_ms
             )
             coordinator = CoordinatorConfig(team=team, candidate_id=robot)
             command = agent_command(
                 team, robot, zenoh=zenoh, coordinator=coordinator, log_level="info"
             )
             procs.append(subprocess.Popen(lab.command(host, command), stdout=log, stderr=log))
+        # The observer too lists every agent: after a fault that reaches it (a lossy link of a
+        # whole namespace), gossip alone would leave it blind to the robots behind that link.
         watch = [sys.executable, "-m", "tests.netwatch", team, "--connect", seed]
-        watch += ["--listen", f"tcp/{lab.address('C')}:0", "--lease-ms", str(LEASE_MS)]
+        watch += [arg for endpoint in endpoints.values() for arg in ("--connect", endpoint)]
+        watch += ["--listen", f"tcp/{lab.address('C')}:0", "--lease-ms", str(lease_ms)]
         watcher = subprocess.Popen(
             lab.command("C", watch), stdout=subprocess.PIPE, stderr=log, text=True, cwd=ROOT
         )

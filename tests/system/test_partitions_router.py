@@ -58,6 +58,8 @@ def routed_team(tmp_path: Path) -> Iterator[tuple[NetLab, Watched]]:
                     lab.command(side, router), stdout=subprocess.DEVNULL, stderr=log, cwd=ROOT
                 )
             )
+        for side in ("A", "B"):  # clients whose router is silent for 5 s exit
+            lab.wait_listening("C", lab.address(side), 7447, timeout_s=60.0)
         both = (routers["A"], routers["B"])
         world = world_command(
             team_file,
