@@ -458,3 +458,35 @@ def test_a_biased_neighbour_is_gated_not_absorbed() -> None:
         assert moved < 0.01, (robot, moved)
         if robot == "2":
             assert absorbed > 0.02, absorbed  # without the gate the lie moves robot 2
+
+
+def test_without_compass_noise_the_fused_error_is_within_ten_percent_of_the_bound() -> None:
+    """The bound treats measurements as independent; the compass error is shared by all of one
+    robot's tracks. Without it (the world's compass exact) the fused error meets the bound."""
+    from sim_harness import bounds
+    from sim_harness.world import World
+
+    class ExactCompass(World):
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            kwargs["compass_std_rad"] = 0.0
+            super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+
+    errors: dict[str, list[float]] = {}
+    for seed in (1, 2):
+        team = CoreTeam("grid3x3", "5", seed=seed, estimator="fused", correct_bias=True)
+        team.world = ExactCompass(team.scenario.team, seed=seed, dims=team.scenario.dims)
+        team.run(15)
+        for _ in range(12):
+            team.run(3)
+            for robot, error in team.errors().items():
+                errors.setdefault(robot, []).append(error)
+    original = bounds.World
+    bounds.World = ExactCompass  # type: ignore[misc]
+    try:
+        bound = bounds.scenario_bound(team.scenario, "5")["robots"]
+    finally:
+        bounds.World = original  # type: ignore[misc]
+    ratios = [math.sqrt(np.mean(np.square(e))) / bound[r] for r, e in errors.items()]
+    assert len(ratios) == 8
+    assert np.mean(ratios) <= 1.10, ratios
+    assert np.mean(ratios) >= 0.85, ratios  # nor better than the bound (beyond sampling)
