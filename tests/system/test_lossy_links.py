@@ -152,7 +152,8 @@ def test_a_lossy_link_never_aligns_through_the_dead_and_recovers(split_team, how
         how, f"{SHARE:.0%} of {BURST_S} s bursts"
     )
     print(
-        f"\n{how} ({share}): {alarms} false 'robot gone' alarms in {LOSSY_S:.0f} s, "
+        f"\n{how} ({share}): {alarms} {'' if how == 'cut' else 'false '}'robot gone' alarms "
+        f"in {LOSSY_S:.0f} s, "
         f"lease {LEASE_MS} ms"
     )
     assert dead_parent_violations(during, lease_s + 1.0) == []
