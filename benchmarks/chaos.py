@@ -598,12 +598,13 @@ class Chaos:
             )
             row = per_fault.setdefault(
                 episode["fault"],
-                {"faults": 0, "violations": 0, "suspects": 0, "after_fault": [],
+                {"faults": 0, "violations": 0, "liveness": 0, "suspects": 0, "after_fault": [],
                  "after_end": [], "unrecovered": 0, "rejoin": [], "no_rejoin": 0,
                  "rejected_logged": 0},
             )  # fmt: skip
             row["faults"] += 1
-            row["violations"] += len(mine)
+            row["violations"] += sum(1 for v in mine if v.get("class") != "liveness")
+            row["liveness"] += sum(1 for v in mine if v.get("class") == "liveness")
             row["suspects"] += len(episode["suspects"])
             row["rejected_logged"] += episode["rejected_logged"]
             if episode.get("realign_after_fault_s") is not None:
@@ -624,6 +625,7 @@ class Chaos:
             table[fault] = {
                 "faults": row["faults"],
                 "violations": row["violations"],
+                "liveness_violations": row["liveness"],
                 "suspects": row["suspects"],
                 "realigned_after_fault": len(row["after_fault"]),
                 "after_fault_p50_s": _percentile(row["after_fault"], 0.5),
@@ -761,7 +763,8 @@ def print_report(result: dict[str, Any]) -> None:
         f"ms, {len(result['episodes'])} faults in {result['wall_s']} s ({result['git']})"
     )
     print(
-        f"{'fault':17s} {'n':>3s} {'viol':>4s} {'susp':>4s}  {'re-aligned after fault':>22s}  "
+        f"{'fault':17s} {'n':>3s} {'safe':>4s} {'live':>4s} {'susp':>4s}  "
+        f"{'re-aligned after fault':>22s}  "
         f"{'after its end p50/p95':>21s} {'unrec':>5s}  {'rejoin p50/p95':>14s} {'rej':>4s}"
     )
     for fault in FAULTS:
@@ -769,7 +772,8 @@ def print_report(result: dict[str, Any]) -> None:
         if row is None:
             continue
         print(
-            f"{fault:17s} {row['faults']:3d} {row['violations']:4d} {row['suspects']:4d}  "
+            f"{fault:17s} {row['faults']:3d} {row['violations']:4d} "
+            f"{row['liveness_violations']:4d} {row['suspects']:4d}  "
             f"{row['realigned_after_fault']:3d}x {_fmt(row['after_fault_p50_s'])}/"
             f"{_fmt(row['after_fault_p95_s'])} s  "
             f"{_fmt(row['after_end_p50_s'])}/{_fmt(row['after_end_p95_s'])} s "

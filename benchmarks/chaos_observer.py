@@ -20,9 +20,11 @@ what the team should look like now: ``{"alive": [...], "partition": [[...], [...
   ``pose-backwards`` (a robot's reported ``(term, epoch)`` went down within one process),
   ``dead-parent`` / ``cross-partition`` (a robot publishing ``aligned`` through a parent whose
   liveliness token has been gone, or which has been on the other side of a partition, for longer
-  than the lease + 1 s), ``stuck`` (the elected coordinator's current graph is refused by the
-  acceptance rule for longer than the lease + 2 s), ``no-rejoin`` (a restarted or resumed robot
-  not aligned within the deadline);
+  than the lease + 1 s) -- these four are *safety* invariants -- and the *liveness* ones:
+  ``stuck`` (the elected coordinator's current graph is refused by the acceptance rule for
+  longer than the lease + 2 s), ``no-rejoin`` (a restarted or resumed robot not aligned within
+  the deadline), ``split`` (no partition, yet robots aligned under two different graphs for
+  longer than the lease + 3 s);
 - ``{"type": "suspect", ...}`` the same about a robot or parent on a lossy link (the observer
   cannot tell its own lost keep-alives from a dead peer there), and ``unaligned-parent``: a robot
   ``aligned`` through a live parent whose own poses have not been ``aligned`` for longer than
@@ -56,6 +58,7 @@ import msgpack
 import zenoh
 
 FRESH_S = 1.0  # a pose counts as current for this long (agents publish every 0.25 s)
+LIVENESS = ("stuck", "no-rejoin", "split")  # the rest are safety invariants
 _RUNS = re.compile(r"(\d+)")
 
 
@@ -148,6 +151,8 @@ class Observer:
     rejoin_due: dict[str, float] = field(default_factory=dict)
     stuck_since: float | None = None
     stuck_reported: bool = False
+    split_since: float | None = None
+    split_reported: bool = False
     reported: set[tuple[Any, ...]] = field(default_factory=set)
     violations: list[dict[str, Any]] = field(default_factory=list)
     suspects: list[dict[str, Any]] = field(default_factory=list)
@@ -164,7 +169,8 @@ class Observer:
             return
         self.reported.add((invariant, *key))
         lossy = detail.pop("lossy", False)
-        line = {"t": now, "invariant": invariant, **detail}
+        kind = "liveness" if invariant in LIVENESS else "safety"
+        line = {"t": now, "invariant": invariant, "class": kind, **detail}
         if lossy:
             self.suspects.append(line)
             emit({"type": "suspect", **line})
@@ -457,6 +463,7 @@ class Observer:
                     deadline_s=self.rejoin_deadline_s,
                     last_pose=None if robot not in self.poses else vars(self.poses[robot]),
                 )
+        self.check_split(now)
         # The elected coordinator's graph refused by the acceptance rule (the team cannot
         # follow its own coordinator) for longer than the lease + 2 s.
         latest = self.latest_from.get(self.elected) if self.elected is not None else None
@@ -483,6 +490,31 @@ class Observer:
                 )
         else:
             self.stuck_since, self.stuck_reported = None, False
+
+    def check_split(self, now: float) -> None:
+        """A connected team aligned under two graphs for longer than the lease + 3 s."""
+        groups: dict[tuple[int, int], list[str]] = {}
+        if self.partition is None and self.expected:
+            for robot in self.expected:
+                pose = self.poses.get(robot)
+                if pose is None or pose.state != "aligned" or now - pose.t > FRESH_S:
+                    continue
+                if not self.is_lossy(robot, now):
+                    groups.setdefault((pose.term, pose.epoch), []).append(robot)
+        if len(groups) < 2:
+            self.split_since, self.split_reported = None, False
+            return
+        if self.split_since is None:
+            self.split_since = now
+        elif now - self.split_since > self.lease_s + 3.0 and not self.split_reported:
+            self.split_reported = True
+            self.violation(
+                "split",
+                (self.split_since,),
+                now,
+                graphs={f"{t}/{e}": sorted(r, key=natural_key) for (t, e), r in groups.items()},
+                for_s=round(now - self.split_since, 2),
+            )
 
     def status(self, now: float) -> dict[str, Any]:
         graph = self.followed
