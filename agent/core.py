@@ -91,6 +91,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import re
 from collections import Counter, OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -214,6 +215,10 @@ class AgentConfig:
     gate_reset_s
         A track whose detections have all been rejected for this long (perception clock)
         restarts from the detection: its target really moved.
+    gate_horizon_s
+        The gate tests a detection against the track predicted at most this far past its last
+        accepted detection (:meth:`~agent.tracking.NeighbourTrack.update`), so that a run of
+        rejections does not widen the gate until a gross detection passes.
     fusion
         The fused estimator's settings (its ``gate_probability`` is replaced by ours).
     measurements_interval_s
@@ -242,6 +247,7 @@ class AgentConfig:
     correct_bias: bool = False
     gate_probability: float | None = None
     gate_reset_s: float = 2.0
+    gate_horizon_s: float = 0.2
     gate_report_s: float = 10.0
     measurements_interval_s: float = 0.15
     fusion: FusionConfig = field(default_factory=FusionConfig)
@@ -399,6 +405,8 @@ class _Observation:
     cost: Mapping[str, Distribution] | None
     last_seen: float
 
+
+_AGE = re.compile(r",? [0-9.]+ s old")  # the age in a reason ("... (aligned, 0.1 s old)")
 
 _Snapshot = tuple[AlignmentState, str | None, int, str | None]  # state, frame, epoch, parent
 # Per edge: each error and cost component's (mean, spread), by ("error" | "cost", name).
@@ -661,7 +669,13 @@ class AgentCore:
             try:
                 # A near-singular innovation gives inf or NaN, checked below, not a warning.
                 with np.errstate(all="ignore"):
-                    accepted = track.update(offset, covariance, detection.stamp, gate=self._gate)
+                    accepted = track.update(
+                        offset,
+                        covariance,
+                        detection.stamp,
+                        gate=self._gate,
+                        gate_horizon_s=self.config.gate_horizon_s,
+                    )
             except (np.linalg.LinAlgError, ValueError):
                 track = None  # e.g. a singular innovation (zero covariances at one stamp)
             if track is not None and not self._sane(track.offset, track.covariance):
@@ -1022,8 +1036,10 @@ class AgentCore:
             self._stale_since = now
         # Otherwise (Hold, or no estimate while stale or waiting) the state stays as it is.
         self.waiting_reason = result.reason if isinstance(result, NoEstimate) else None
-        if self.waiting_reason != self._reported_reason:
-            self._reported_reason = self.waiting_reason
+        # Logged when the reason changes, not when only an age in it does (that is every tick).
+        reported = None if self.waiting_reason is None else _AGE.sub("", self.waiting_reason)
+        if reported != self._reported_reason:
+            self._reported_reason = reported
             if self.waiting_reason is not None:
                 out.append(LogLine("info", f"{self.state}: {self.waiting_reason}"))
         self._log_transition(before, out)

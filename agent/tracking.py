@@ -146,20 +146,36 @@ class NeighbourTrack:
         stamp: float,
         *,
         gate: float | None = None,
+        gate_horizon_s: float | None = None,
     ) -> bool:
         """Fuse one measurement (already in the compass frame); ``False`` if it was rejected.
 
         With ``gate`` (a threshold on ``nu^T S^-1 nu``, e.g. :func:`chi_square_gate`), a
         detection beyond it is not fused: the track moves to its prediction and counts it. A
         detection older than the track is ignored (``True``: nothing to reject).
+
+        ``gate_horizon_s`` caps the time over which the test lets the prediction's uncertainty
+        grow: during a run of rejections the constant-velocity prediction's covariance grows
+        like ``dt^3``, so after a fraction of a second an uncapped gate would accept a gross
+        detection with a large gain -- and the velocity it then learns takes the track away,
+        so that the right detections after it are rejected in turn. Capped, a failure is
+        rejected for as long as it lasts, and a target that really moved is caught by the
+        agent's restart of a track rejected for ``gate_reset_s``.
         """
         if stamp < self.last_update:
             return True  # out of order: older than what we already have
+        kf = self._kf
+        saved = (kf.x.copy(), kf.P.copy(), self.last_update)
+        gate_p = None
+        if gate is not None and gate_horizon_s is not None:
+            self._predict_to(min(stamp, self.last_update + max(0.0, gate_horizon_s)))
+            gate_p = kf.P.copy()
+            kf.x, kf.P, self.last_update = saved[0].copy(), saved[1].copy(), saved[2]
         self._predict_to(stamp)
         if gate is not None:
-            kf = self._kf
             innovation = offset - (kf.H @ kf.x)[:, 0]
-            s = kf.H @ kf.P @ kf.H.T + covariance
+            p = kf.P if gate_p is None else gate_p
+            s = kf.H @ p @ kf.H.T + covariance
             statistic = float(innovation @ np.linalg.solve(s, innovation))
             self.last_statistic = statistic
             if not statistic <= gate:  # NaN is rejected too
@@ -167,6 +183,8 @@ class NeighbourTrack:
                 if self.rejected_run == 0:
                     self.rejected_since = stamp
                 self.rejected_run += 1
+                if gate_p is not None:  # capped: the prediction starts from the last accepted
+                    kf.x, kf.P, self.last_update = saved
                 return False
         self._kf.update(offset.reshape(-1, 1), R=covariance)
         self.updates += 1

@@ -248,3 +248,27 @@ def test_a_gross_detection_is_rejected_and_does_not_move_the_track() -> None:
     # Without a gate nothing is ever rejected; a NaN statistic is.
     nan = np.array([math.nan, 0.0])
     assert not gated.update(nan, MEASUREMENT_COV_M2, t + 0.1, gate=gate)
+
+
+def test_a_capped_gate_rejects_a_whole_failure_an_uncapped_one_lets_it_in() -> None:
+    from agent.tracking import chi_square_gate
+
+    gate = chi_square_gate(0.9999, 2)
+    rng = np.random.default_rng(9)
+    truth = np.array([1.0, 0.0])
+    cov = np.eye(2) * 0.015**2
+
+    def run(horizon: float | None) -> tuple[int, float]:
+        track = NeighbourTrack(truth, cov, 0.0, accel_std=0.3)
+        t, worst = 0.0, 0.0
+        for k in range(80):  # 2 s right, 1 s 0.2 m off (a marker failure), 5 s right
+            t += 0.1
+            z = truth + rng.normal(0.0, 0.015, 2) + (np.array([0.0, 0.2]) if 20 <= k < 30 else 0)
+            track.update(z, cov, t, gate=gate, gate_horizon_s=horizon)
+            worst = max(worst, float(np.linalg.norm(track.offset - truth)))
+        return track.rejected, worst
+
+    rejected, worst = run(0.2)
+    assert rejected >= 10 and worst < 0.05
+    _, uncapped_worst = run(None)
+    assert uncapped_worst > 0.1  # the failure got in (and took the track away)
