@@ -802,6 +802,33 @@ def print_report(result: dict[str, Any]) -> None:
         print("  " + json.dumps(line)[:400])
 
 
+def markdown(result: dict[str, Any]) -> str:
+    """The per-fault table of a run, as in docs/benchmarks.md."""
+
+    def ms(value: float | None) -> str:
+        return "-" if value is None else f"{value:.2f}"
+
+    lines = [
+        "| fault | injected | safety violations | liveness violations | re-aligned after the "
+        "fault p50 / p95 s | after its end p50 / p95 s | not re-aligned in 60 s | restarted "
+        "robots aligned p50 / p95 s | dropped by validation |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for fault in FAULTS:
+        row = result["per_fault"].get(fault)
+        if row is None:
+            continue
+        lines.append(
+            f"| `{fault}` | {row['faults']} | {row['violations']} | "
+            f"{row['liveness_violations']} | {ms(row['after_fault_p50_s'])} / "
+            f"{ms(row['after_fault_p95_s'])} ({row['realigned_after_fault']} of {row['faults']})"
+            f" | {ms(row['after_end_p50_s'])} / {ms(row['after_end_p95_s'])} | "
+            f"{row['unrecovered']} | {ms(row['rejoin_p50_s'])} / {ms(row['rejoin_p95_s'])} | "
+            f"{row['rejected_logged']} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="bench chaos", description=__doc__.split("\n\n")[0])
     parser.add_argument("--robots", type=int, default=10)
@@ -851,6 +878,7 @@ def main(argv: list[str]) -> int:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=1, default=str))
     print(f"results: {path}  (logs in {config.out_dir})")
+    print(markdown(result))
     return 1 if result["violations"] else 0
 
 

@@ -324,8 +324,9 @@ class Observer:
             self.bump("pose: fields")
             return
         self.bump("poses")
-        if "term" not in body or (term == 0 and self.followed is not None and self.followed.term):
-            self.bump("poses without a term")
+        fenced = self.followed is not None and self.followed.term
+        if state == "aligned" and ("term" not in body or (term == 0 and fenced)):
+            self.bump("aligned poses without a term")
         self.poses[robot] = PoseSeen(now, state, parent, frame, term, epoch)
         if state == "aligned":
             self.unaligned_since.pop(robot, None)
