@@ -8,8 +8,9 @@ natural order -- computes and announces.
 - **Fenced epochs** (docs/protocol.md, "Fencing"): announcements are ordered by
   ``(term, epoch, coordinator)``. Each time a candidate becomes elected it claims a new *term*,
   ``max(largest term seen + 1, POSIX milliseconds)``; epochs go on increasing as before (the
-  largest seen + 1; a new term starts again at 1 only when they run out). So a successor outranks everything its predecessor announced even if it missed the last
-  announcements, a restarted candidate outranks its earlier life (the clock moved on), and a
+  largest seen + 1; a new term starts again at 1 only when they run out). So a successor
+  outranks everything its predecessor announced even if it missed the last announcements, a
+  restarted candidate outranks its earlier life (the clock moved on), and a
   resumed old coordinator's graphs (an older term) are never followed again. Terms are learned
   from announcements of *live* candidates (its own included, and the answers to the ``get`` it
   makes on start-up) and from the ``term`` that live robots' edges say they follow -- the way a

@@ -84,6 +84,9 @@ class RosFedTransport:
     async def get(self, selector: str, *, timeout_s: float) -> list[tuple[str, bytes]]:  # noqa: D102
         return await self.inner.get(selector, timeout_s=timeout_s)
 
+    async def live_tokens(self, key_expr: str, *, timeout_s: float) -> list[str]:  # noqa: D102
+        return await self.inner.live_tokens(key_expr, timeout_s=timeout_s)
+
     async def close(self) -> None:  # noqa: D102
         self._callbacks.clear()
         await self.inner.close()

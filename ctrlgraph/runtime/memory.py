@@ -183,6 +183,10 @@ class MemoryTransport:
                     replies.append((key, payload))
         return replies
 
+    async def live_tokens(self, key_expr: str, *, timeout_s: float) -> list[str]:  # noqa: D102
+        await asyncio.sleep(0)
+        return sorted(key for key in self.network.tokens if key_matches(key_expr, key))
+
     async def close(self) -> None:  # noqa: D102
         for handle in reversed(self._handles):
             handle.close()

@@ -70,6 +70,10 @@ __all__ = ["DEFAULT_TICK_S", "MAX_LIVE", "Node", "NodeStats"]
 
 DEFAULT_TICK_S = 0.1
 STARTUP_QUERY_TIMEOUT_S = 0.5
+RESYNC_S = 5.0
+"""How often a node asks for the live tokens, to take up any its subscription missed."""
+PARENT_SILENCE_S = 1.5
+"""How long our local anchor may stay silent (while its token is up) before we subscribe again."""
 MAX_LIVE = MAX_ROBOTS
 """Most robots (and, separately, coordinator candidates) a node takes from liveliness tokens."""
 _SHOWN_NAMES = 10
@@ -84,6 +88,8 @@ class NodeStats:
     received: collections.Counter[str] = field(default_factory=collections.Counter)
     published: collections.Counter[str] = field(default_factory=collections.Counter)
     faults: collections.Counter[str] = field(default_factory=collections.Counter)
+    resubscribed: int = 0  # times our silent local anchor's pose was subscribed to again
+    resynced: int = 0  # live tokens a liveliness query found that the subscription missed
 
 
 class Node:
@@ -125,6 +131,9 @@ class Node:
         self._listeners: list[Callable[[str, Message], None]] = []
         self._publish_hooks: list[Callable[[str, bytes], None]] = []
         self._parent_subscription: tuple[str, Closeable] | None = None
+        self._parent_heard_at = 0.0  # when our local anchor's pose last came (or we subscribed)
+        self._resync_at: float | None = None
+        self._resyncing = False
         self._own_pose: bytes | None = None  # served to a new child's query
         self._tasks: set[asyncio.Task[None]] = set()
         self._wakeup: Timer | None = None
@@ -251,7 +260,13 @@ class Node:
     def _on_pose(self, key: str, payload: bytes) -> None:
         message = self._decode(key, payload, "pose")
         if isinstance(message, Pose):
-            self._agent(agent_core.PoseReceived(message, self.clock.now()))
+            now = self.clock.now()
+            if (
+                self._parent_subscription is not None
+                and message.robot == self._parent_subscription[0]
+            ):
+                self._parent_heard_at = now
+            self._agent(agent_core.PoseReceived(message, now))
 
     def _on_measurements(self, key: str, payload: bytes) -> None:
         message = self._decode(key, payload, "measurements")
@@ -271,12 +286,17 @@ class Node:
         current = self._parent_subscription[0] if self._parent_subscription else None
         if parent == current:
             return
+        self._subscribe_parent(parent)
+
+    def _subscribe_parent(self, parent: str | None) -> None:
+        """(Re)subscribe to ``parent``'s pose and query its latest one."""
         if self._parent_subscription is not None:
             self._parent_subscription[1].close()
             self._parent_subscription = None
         if parent is None:
             return
         key = keys.robot_key(self.team, parent, "pose")
+        self._parent_heard_at = self.clock.now()
         self._parent_subscription = (
             parent,
             self.transport.subscribe(
@@ -451,6 +471,76 @@ class Node:
         now = self.clock.now()
         self._both(Tick(now))
         self._summarise(now)
+        self._check_parent(now)
+        self._resync(now)
+
+    # -- anti-entropy: what Zenoh failed to deliver after a link stall ------------------------
+    def _check_parent(self, now: float) -> None:
+        """Subscribe again when our live local anchor stays silent for :data:`PARENT_SILENCE_S`.
+
+        Measured with stock Zenoh 1.10 (benchmarks/chaos_probe.py ``declare``): a subscriber
+        declared while its link stalls is at times never matched, though the publisher goes on.
+        """
+        if self._parent_subscription is None:
+            return
+        parent = self._parent_subscription[0]
+        silent = now - self._parent_heard_at
+        if parent not in self._live_robots or 0.0 <= silent < PARENT_SILENCE_S:
+            return
+        self.stats.resubscribed += 1
+        self.log.info(
+            "[%s] nothing from local anchor %s for %.1f s: subscribing to its pose again",
+            self.name,
+            parent,
+            silent,
+        )
+        self._subscribe_parent(parent)
+
+    def _resync(self, now: float) -> None:
+        """Every :data:`RESYNC_S`, take up the live tokens our liveliness subscription missed.
+
+        Measured with stock Zenoh 1.10 (benchmarks/chaos_probe.py ``resume``): after a peer is
+        resumed past its lease, others at times never see its re-declared token. Tokens that
+        went are still learned only from the subscription (a query answered on a stalled link
+        would look like a departure).
+        """
+        if self._resync_at is None or self._resync_at - now > RESYNC_S:
+            self._resync_at = now + RESYNC_S  # the first tick, or our clock stepped back
+            return
+        if now < self._resync_at or self._resyncing:
+            return
+        self._resync_at = now + RESYNC_S
+        self._resyncing = True
+        task = asyncio.get_running_loop().create_task(self._resync_tokens())
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _resync_tokens(self) -> None:
+        try:
+            found: list[str] = []
+            for wildcard in (
+                keys.alive_robot_wildcard(self.team),
+                keys.alive_coordinator_wildcard(self.team),
+            ):
+                found += await self.transport.live_tokens(wildcard, timeout_s=1.0)
+        except (TimeoutError, asyncio.CancelledError):
+            return
+        except Exception as err:
+            self.faults.count("liveliness query", err)
+            return
+        finally:
+            self._resyncing = False
+        missed = [key for key in found[: 2 * MAX_LIVE] if not self._live_token(key)]
+        if missed:
+            self.stats.resynced += len(missed)
+            self.log.info(
+                "[%s] %d live token(s) our liveliness subscription missed, taken up: %s",
+                self.name,
+                len(missed),
+                ", ".join(missed[:_SHOWN_NAMES]),
+            )
+        for key in missed:
+            self._contain("liveliness handler", self._on_token, key, True)
 
     def _summarise(self, now: float) -> None:
         """Every :data:`SUMMARY_S`, one line of what was rejected, dropped or failed."""

@@ -105,6 +105,9 @@ class Transport(Protocol):
     def get(self, selector: str, *, timeout_s: float) -> Awaitable[list[tuple[str, bytes]]]:
         """All replies to a query, awaited."""
 
+    def live_tokens(self, key_expr: str, *, timeout_s: float) -> Awaitable[list[str]]:
+        """The keys of the liveliness tokens alive now under ``key_expr`` (a liveliness query)."""
+
     async def close(self) -> None:
         """Close everything; safe to call twice."""
 

@@ -319,6 +319,10 @@ class _Declared:
             log.debug("undeclare failed: %s", err)
 
 
+MAX_LIVE_REPLIES = 2 * 4096
+"""Most tokens a liveliness query keeps (twice the largest team: robots and candidates)."""
+
+
 class ZenohTransport:
     """A :class:`~ctrlgraph.runtime.transport.Transport` over one Zenoh session."""
 
@@ -459,6 +463,35 @@ class ZenohTransport:
 
         self.session.get(
             selector,
+            zenoh.handlers.Callback(on_reply, drop=on_done, indirect=False),
+            timeout=timeout_s,
+        )
+        return await asyncio.wait_for(future, timeout_s + 1.0)
+
+    async def live_tokens(self, key_expr: str, *, timeout_s: float) -> list[str]:  # noqa: D102
+        import zenoh
+
+        future: asyncio.Future[list[str]] = self.loop.create_future()
+        found: list[str] = []
+        lock = threading.Lock()
+
+        def on_reply(reply: Any) -> None:
+            if reply.ok is not None:
+                with lock:
+                    if len(found) < MAX_LIVE_REPLIES:
+                        found.append(str(reply.ok.key_expr))
+
+        def finish() -> None:
+            if not future.done():
+                with lock:
+                    future.set_result(list(found))
+
+        def on_done() -> None:
+            with contextlib.suppress(RuntimeError):
+                self.loop.call_soon_threadsafe(finish)
+
+        self.session.liveliness().get(
+            key_expr,
             zenoh.handlers.Callback(on_reply, drop=on_done, indirect=False),
             timeout=timeout_s,
         )

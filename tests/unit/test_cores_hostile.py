@@ -408,7 +408,7 @@ def test_the_coordinator_survives_any_valid_input(
     core.handle(CoordinatorsChanged(frozenset({ME}), now))
     core.handle(RobotsChanged(frozenset(POOL), now))
     core.handle(StartupDone(now))
-    announced = 0
+    announced = (0, 0)
     for kind, _, step in plan:
         now = clamp_time(now + step)
         if kind == "edges":
@@ -423,8 +423,8 @@ def test_the_coordinator_survives_any_valid_input(
             event = Tick(now)
         for message in check_published(core.handle(event)):
             assert isinstance(message, ControlGraphMessage) and message.coordinator == ME
-            assert message.epoch > announced or message.epoch == announced  # never backwards
-            announced = message.epoch
+            assert message.version >= announced  # never backwards (term, then epoch)
+            announced = message.version
         assert len(core.edges) <= len(core.live_robots) + MAX_TOKENLESS_EDGES
         assert len(core._pending_epochs) <= MAX_PENDING
         assert 0 <= core.max_epoch <= MAX_EPOCH

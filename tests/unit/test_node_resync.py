@@ -1,0 +1,96 @@
+"""A node takes up what Zenoh failed to deliver after a link stall (docs/operations.md).
+
+Stock Zenoh 1.10 loses two things after a stall (benchmarks/chaos_probe.py): a liveliness token
+re-declared by a resumed peer is at times never reported to a subscriber, and a subscriber
+declared during the stall is at times never matched. Here the in-memory network loses them the
+same way -- a token counted without telling the watchers, a pose subscription that is never
+served -- and the node must recover on its own clock.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from agent.core import AgentConfig
+from ctrlgraph.runtime.clock import ManualClock
+from ctrlgraph.runtime.memory import MemoryNetwork, MemoryTransport
+from ctrlgraph.runtime.node import PARENT_SILENCE_S, RESYNC_S, Node
+from protocol import keys
+from protocol.messages import ControlGraphMessage, FrameInfo, ParentLink, Pose, encode
+from tests.memteam import settle
+
+pytestmark = pytest.mark.asyncio
+
+
+async def test_a_token_the_subscription_missed_is_taken_up_at_the_next_resync() -> None:
+    network, clock = MemoryNetwork(), ManualClock(100.0)
+    node = Node(
+        MemoryTransport(network), team="t", agent=AgentConfig(team="t", robot_id="1"), clock=clock
+    )
+    await node.start()
+    await settle()
+    # Robot 7's token exists on the network, but no watcher was told (the lost declaration).
+    network.tokens[keys.alive_robot_key("t", "7")] = 1
+    network.tokens[keys.alive_coordinator_key("t", "7")] = 1
+    for _ in range(int(RESYNC_S / 0.1) - 5):
+        clock.advance(0.1)
+        await settle()
+    assert "7" not in node._live_robots  # not before the resync is due
+    for _ in range(20):
+        clock.advance(0.1)
+        await settle()
+    assert "7" in node._live_robots and "7" in node._live_candidates
+    assert node.stats.resynced == 2
+    assert node.agent is not None and "7" in node.agent.live_coordinators
+    await node.close()
+
+
+async def test_a_silent_local_anchor_is_subscribed_to_again() -> None:
+    network, clock = MemoryNetwork(), ManualClock(100.0)
+    node = Node(
+        MemoryTransport(network), team="t", agent=AgentConfig(team="t", robot_id="2"), clock=clock
+    )
+    await node.start()
+    others = MemoryTransport(network)
+    for key in (keys.alive_coordinator_key("t", "c"), keys.alive_robot_key("t", "1")):
+        others.declare_token(key)
+    graph = ControlGraphMessage(
+        epoch=1,
+        coordinator="c",
+        anchor="1",
+        parents={"2": ParentLink("1", "cam")},
+        frames=(FrameInfo("1", ("1", "2")),),
+        members=("1", "2"),
+        objective="error",
+        criterion="mean",
+        policy="neutral",
+        stamp=100.0,
+        term=100_000,
+    )
+    await settle()
+    others.publish(keys.control_graph_key("t", "c"), encode(graph))
+    await settle()
+    parent_key = keys.robot_key("t", "1", "pose")
+    assert any(s[0] == parent_key for s in network.subscribers)  # following its local anchor
+    # Nothing ever arrives from robot 1, though its token is up: to the node, that is what an
+    # unmatched subscriber looks like.
+    before = [s for s in network.subscribers if s[0] == parent_key]
+    steps = int(PARENT_SILENCE_S / 0.1) + 3
+    for _ in range(steps):
+        clock.advance(0.1)
+        await settle()
+    assert node.stats.resubscribed == 1
+    after = [s for s in network.subscribers if s[0] == parent_key]
+    assert len(after) == 1 and after[0] is not before[0]  # declared again
+    # A pose from it resets the watch; a local anchor that is gone is not chased.
+    pose = Pose("1", "1", 1, None, (0.0, 0.0), ((1e-4, 0.0), (0.0, 1e-4)), 0, "aligned", 100.0)
+    others.publish(parent_key, encode(pose))
+    await settle()
+    for key in (keys.alive_robot_key("t", "1"),):
+        network.set_token(key, False)  # its token goes
+    await settle()
+    for _ in range(2 * steps):
+        clock.advance(0.1)
+        await settle()
+    assert node.stats.resubscribed == 1
+    await node.close()
