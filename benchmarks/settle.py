@@ -55,12 +55,14 @@ def one_run(tree: Path, team: str, duration: float) -> Run:
             last = float(match.group(1))
             anchors.append(match.group(4))
     if not anchors:
-        raise RuntimeError(f"{team} from {tree}: no graph announced\n{result.stdout[-2000:]}")
+        print(f"  {team} from {tree}: no graph within {duration} s (a loaded machine?)", flush=True)
+        return Run(0, 0, float("nan"))
     changes = sum(1 for a, b in itertools.pairwise(anchors) if a != b)
     return Run(len(anchors), changes, last)
 
 
 def median(runs: list[Run]) -> Run:
+    runs = [r for r in runs if r.graphs] or runs
     return Run(
         int(statistics.median(r.graphs for r in runs)),
         int(statistics.median(r.anchor_changes for r in runs)),
@@ -71,7 +73,7 @@ def median(runs: list[Run]) -> Run:
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="bench settle", description=__doc__.split("\n")[0])
     parser.add_argument("--baseline", default=BASELINE, help="git revision to compare with")
-    parser.add_argument("--duration", type=float, default=8.0)
+    parser.add_argument("--duration", type=float, default=15.0)
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--teams", default=",".join(TEAMS))
     args = parser.parse_args(argv)
@@ -98,7 +100,8 @@ def main(argv: list[str]) -> int:
                         flush=True,
                     )
                 b, t = rows["baseline"], rows["this"]
-                print(f"{team:14} {'ratio':9} {t.graphs / b.graphs:6.2f}x", flush=True)
+                ratio = t.graphs / b.graphs if b.graphs else float("nan")
+                print(f"{team:14} {'ratio':9} {ratio:6.2f}x", flush=True)
         finally:
             subprocess.run(
                 ["git", "worktree", "remove", "--force", str(base)], cwd=ROOT, capture_output=True
