@@ -12,6 +12,7 @@ from collections.abc import Iterable
 
 import pytest
 
+from agent.core import AgentConfig, AgentCore, DetectionsReceived
 from coordinator.core import (
     ControlGraphSeen,
     CoordinatorConfig,
@@ -27,7 +28,16 @@ from protocol.distributions import Constant
 from protocol.election import GraphFollower
 from protocol.inbound import decode_on_key
 from protocol.keys import control_graph_key
-from protocol.messages import ControlGraphMessage, EdgeReport, Edges, RemoteProtocolError, encode
+from protocol.messages import (
+    ControlGraphMessage,
+    Detection,
+    Detections,
+    EdgeReport,
+    Edges,
+    RemoteProtocolError,
+    decode,
+    encode,
+)
 
 T0 = 1_700_000_000.0  # a POSIX time: terms are at least its milliseconds
 ROBOTS = frozenset({"1", "2", "3", "4"})
@@ -275,3 +285,42 @@ def test_a_silent_joiner_counts_after_the_grace_and_a_leaver_is_not_delayed() ->
     core.handle(RobotsChanged(frozenset({"1", "3", "4"}), T0 + 3))
     (left,) = graphs(core.handle(Tick(T0 + 3.05)))
     assert set(left.members) == {"1", "3"}
+
+
+# -- a restarted agent ---------------------------------------------------------------------------
+
+
+def agent_edges(core: AgentCore, now: float, targets: dict[str, tuple[float, float]]) -> Edges:
+    detections = tuple(
+        Detection(t, "cam", offset, ((1e-4, 0.0), (0.0, 1e-4)), now, {"range": Constant(0.02)})
+        for t, offset in targets.items()
+    )
+    out = core.handle(
+        DetectionsReceived(
+            Detections(robot="2", stamp=now, yaw_rad=0.0, detections=detections), now
+        )
+    )
+    (message,) = [
+        decode(c.payload) for c in out if isinstance(c, Publish) and c.key.endswith("/edges")
+    ]
+    assert isinstance(message, Edges)
+    return message
+
+
+def test_an_agent_restarted_faster_than_its_lease_is_not_dropped_by_the_coordinator() -> None:
+    """Its token never dropped, so candidates still hold its earlier life's edges and seq."""
+    old = AgentCore(AgentConfig(team="t", robot_id="2"))
+    first = agent_edges(old, T0, {"1": (1.0, 0.0)})
+    targets = {"1": (1.0, 0.0)}
+    for k in range(1, 20):  # a busy earlier life: a new robot in sight every 50 ms
+        targets[str(10 + k)] = (0.1 * k, 1.0)
+        last = agent_edges(old, T0 + 0.05 * k, targets)
+    assert last.seq > first.seq
+    coordinator = candidate("1", T0, frozenset({"1"}))
+    coordinator.handle(EdgesReceived(last, T0 + 2))
+    # Restarted 0.3 s later, with nothing remembered: its first list is taken at once.
+    new = AgentCore(AgentConfig(team="t", robot_id="2"))
+    reborn = agent_edges(new, T0 + 2.3, {"3": (0.0, 1.0)})
+    assert reborn.seq > last.seq
+    coordinator.handle(EdgesReceived(reborn, T0 + 2.3))
+    assert coordinator.edges["2"] == reborn
