@@ -709,7 +709,11 @@ def fused_control_graph(
     base: FusedCriterion = "mean" if criterion == "fused-mean" else "max"
     objective = objective or Objective()
     path_sum = control_graph_from_folded(
-        graph, objective=objective, criterion=base, strategy=strategy, **options  # type: ignore[arg-type]
+        graph,
+        objective=objective,
+        criterion=base,
+        strategy=strategy,
+        **options,  # type: ignore[arg-type]
     )
     if strategy != "optimal" or objective.kind != "error" or not objective.accumulating:
         note = "the fused criterion needs the error objective and the optimal strategy"
