@@ -232,7 +232,8 @@ class CoordinatorCore:
         debounce = self.config.debounce_s
         due = min(self._dirty_since + debounce, self._first_dirty + 4 * debounce)
         if self._joining and not self._left:
-            due = max(due, min(self._joining.values()))  # waiting for a joiner's first edges
+            joiner = next(iter(self._joining.values()))  # waiting for a joiner's first edges
+            due = max(due, min(joiner, self._first_dirty + self.config.join_grace_s))
         return due
 
     # -- edges ------------------------------------------------------------------------------
@@ -525,11 +526,12 @@ class CoordinatorCore:
     def _step(self, now: float, out: list[Publish | LogLine]) -> None:
         if self._joining:
             # Joiners whose grace ran out count without edges (a clock step back ends it too).
-            expired = [
-                robot
-                for robot, until in self._joining.items()
-                if now >= until or until - now > self.config.join_grace_s
-            ]
+            # In insertion order, which is deadline order on a monotonic clock: O(expired).
+            expired = []
+            for robot, until in self._joining.items():
+                if not (now >= until or until - now > self.config.join_grace_s):
+                    break
+                expired.append(robot)
             for robot in expired:
                 del self._joining[robot]
             if expired:
@@ -540,7 +542,12 @@ class CoordinatorCore:
         debounce = self.config.debounce_s
         if (
             self._dirty_since is not None
-            and (not self._joining or self._left)
+            and (
+                not self._joining
+                or self._left
+                # Never more than the grace: a trickle of new tokens must not hold it forever.
+                or _elapsed(now, self._first_dirty, self.config.join_grace_s)
+            )
             and (
                 _elapsed(now, self._dirty_since, debounce)
                 or _elapsed(now, self._first_dirty, 4 * debounce)

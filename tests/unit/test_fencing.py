@@ -324,3 +324,26 @@ def test_an_agent_restarted_faster_than_its_lease_is_not_dropped_by_the_coordina
     assert reborn.seq > last.seq
     coordinator.handle(EdgesReceived(reborn, T0 + 2.3))
     assert coordinator.edges["2"] == reborn
+
+
+def test_a_trickle_of_new_tokens_cannot_hold_recomputations_back() -> None:
+    """Every new token waits for its first edges, but a change never waits more than the grace."""
+    core = CoordinatorCore(
+        CoordinatorConfig(team="t", candidate_id="1", debounce_s=0.015, join_grace_s=1.0)
+    )
+    core.handle(CoordinatorsChanged(frozenset({"1"}), T0))
+    core.handle(StartupDone(T0))
+    alive = {"1", "2"}
+    core.handle(RobotsChanged(frozenset(alive), T0))
+    for message in team_edges(1)[:2]:
+        core.handle(EdgesReceived(message, T0))
+    (first,) = graphs(core.handle(Tick(T0 + 0.05)))
+    # Robot 2's edges change (a real change to announce) while a fake id joins every 0.5 s.
+    core.handle(EdgesReceived(edges("2", 2, **{"1": 0.05}), T0 + 1.0))
+    announced = []
+    for k in range(1, 8):
+        alive.add(f"fake{k}")
+        now = T0 + 1.0 + 0.5 * k
+        core.handle(RobotsChanged(frozenset(alive), now - 0.25))
+        announced += [g for g in graphs(core.handle(Tick(now))) if g.epoch != first.epoch]
+    assert announced and announced[0].stamp <= T0 + 1.0 + 1.0 + 0.5  # within the grace (+ a tick)
