@@ -405,7 +405,12 @@ class TeamRecorder:
         )
         self.rec.log(
             "team/meta",
-            rr.AnyValues(epoch=graph.epoch, anchor=graph.anchor, coordinator=graph.coordinator),
+            rr.AnyValues(
+                term=graph.term,
+                epoch=graph.epoch,
+                anchor=graph.anchor,
+                coordinator=graph.coordinator,
+            ),
         )
         moved = previous is None or previous.anchor != graph.anchor
         self.event(
