@@ -123,9 +123,14 @@ def dead_parent_violations(lines: list[dict], grace_s: float) -> list[str]:
     return found
 
 
-@pytest.mark.parametrize("how", ["bursts", "netem", "cut"])
-def test_a_lossy_link_never_aligns_through_the_dead_and_recovers(split_team, how: str) -> None:
-    if how == "netem" and (missing := netem_missing()) is not None:
+@pytest.mark.parametrize(
+    "faults", [("bursts", "cut"), ("netem",)], ids=["bursts-then-cut", "netem"]
+)
+def test_a_lossy_link_never_aligns_through_the_dead_and_recovers(
+    split_team, faults: tuple[str, ...]
+) -> None:
+    """One team meets each fault in turn (one start-up for all: they cost the suite's time)."""
+    if "netem" in faults and (missing := netem_missing()) is not None:
         pytest.skip(missing)
     lab, watched, _ = split_team
     watched_: Watched = watched
@@ -142,21 +147,21 @@ def test_a_lossy_link_never_aligns_through_the_dead_and_recovers(split_team, how
         )
 
     watched_.wait(merged, 90.0, "the team aligned under the optimal anchor")
-    start = time.time()
-    lossy_for(lab, how, LOSSY_S, random.Random(14))
-    clean = time.time()
-    took = watched_.wait(merged, lease_s + 2.0 + 8.0, "the team back in the optimal frame")
-    during = watched_.since(start)
-    alarms = false_alarms([line for line in during if line["t"] <= clean + lease_s])
-    share = {"netem": "30 % + 200 ms", "cut": "link down"}.get(
-        how, f"{SHARE:.0%} of {BURST_S} s bursts"
-    )
-    print(
-        f"\n{how} ({share}): {alarms} {'' if how == 'cut' else 'false '}'robot gone' alarms "
-        f"in {LOSSY_S:.0f} s, "
-        f"lease {LEASE_MS} ms"
-    )
-    assert dead_parent_violations(during, lease_s + 1.0) == []
-    assert took <= lease_s + 2.0, f"back in the optimal frame {took:.1f} s after the link healed"
-    last = watched_.last()
-    assert last is not None and last["graph"]["coordinator"] == "1"
+    for how in faults:
+        start = time.time()
+        lossy_for(lab, how, LOSSY_S, random.Random(14))
+        clean = time.time()
+        took = watched_.wait(merged, lease_s + 2.0 + 8.0, f"the team back after {how}")
+        during = watched_.since(start)
+        alarms = false_alarms([line for line in during if line["t"] <= clean + lease_s])
+        share = {"netem": "30 % + 200 ms", "cut": "link down"}.get(
+            how, f"{SHARE:.0%} of {BURST_S} s bursts"
+        )
+        print(
+            f"\n{how} ({share}): {alarms} {'' if how == 'cut' else 'false '}'robot gone' alarms "
+            f"in {LOSSY_S:.0f} s, lease {LEASE_MS} ms"
+        )
+        assert dead_parent_violations(during, lease_s + 1.0) == [], how
+        assert took <= lease_s + 2.0, f"back in the optimal frame {took:.1f} s after {how} ended"
+        last = watched_.last()
+        assert last is not None and last["graph"]["coordinator"] == "1"
