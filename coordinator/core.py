@@ -87,6 +87,7 @@ from protocol.messages import (
 )
 
 __all__ = [
+    "MAX_TERM_AHEAD_MS",
     "MAX_TOKENLESS_EDGES",
     "ControlGraphSeen",
     "CoordinatorConfig",
@@ -101,6 +102,10 @@ __all__ = [
 MAX_TOKENLESS_EDGES = 16
 """Robots without a liveliness token whose latest edges are kept (their edges may arrive just
 before their token); beyond it the least recently received go first."""
+
+
+MAX_TERM_AHEAD_MS = 86_400_000
+"""How far ahead of our clock (one day) a term that robots' edges report may be to count."""
 
 
 @dataclass(frozen=True)
@@ -251,7 +256,7 @@ class CoordinatorCore:
         self.edges[robot] = message
         self._edges_at[robot] = now
         if robot in self.live_robots:
-            self._learn(message.term, 0, now)
+            self._learn_followed(message.term, now)
             if self._joining.pop(robot, None) is not None:
                 self._update_members(out)
         if robot not in self.live_robots:
@@ -280,7 +285,7 @@ class CoordinatorCore:
             if joined not in self.edges and self.config.join_grace_s > 0:
                 self._joining[joined] = now + self.config.join_grace_s
             elif joined in self.edges:
-                self._learn(self.edges[joined].term, 0, now)
+                self._learn_followed(self.edges[joined].term, now)
         self.live_robots = live
         self._update_members(out)
         self._check(now)
@@ -344,6 +349,16 @@ class CoordinatorCore:
             # newer term than ours: outbid it.
             self._force_epoch = True
             self._mark(now)
+
+    def _learn_followed(self, term: int, now: float) -> None:
+        """The term a live robot's edges say it follows, unless it is implausibly far ahead.
+
+        Only a graph can make a robot follow a term, and graphs are learned directly; a hint
+        more than :data:`MAX_TERM_AHEAD_MS` ahead of our clock is a forgery (edges are easy to
+        forge without access control), and taking it would exhaust the term space for good.
+        """
+        if term <= (now * 1000 if math.isfinite(now) else 0) + MAX_TERM_AHEAD_MS:
+            self._learn(term, 0, now)
 
     def _next_version(self, now: float) -> tuple[int, int] | None:
         """The ``(term, epoch)`` of our next announcement, or ``None`` if none is left."""

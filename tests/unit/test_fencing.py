@@ -29,6 +29,7 @@ from protocol.election import GraphFollower
 from protocol.inbound import decode_on_key
 from protocol.keys import control_graph_key
 from protocol.messages import (
+    MAX_TERM,
     ControlGraphMessage,
     Detection,
     Detections,
@@ -347,3 +348,16 @@ def test_a_trickle_of_new_tokens_cannot_hold_recomputations_back() -> None:
         core.handle(RobotsChanged(frozenset(alive), now - 0.25))
         announced += [g for g in graphs(core.handle(Tick(now))) if g.epoch != first.epoch]
     assert announced and announced[0].stamp <= T0 + 1.0 + 1.0 + 0.5  # within the grace (+ a tick)
+
+
+def test_a_forged_far_future_term_in_edges_does_not_exhaust_the_terms() -> None:
+    """Edges are a hint only: one message with term 2**53 - 1 must not end all announcements."""
+    one, _, _, announced = reign_of_1()
+    now = T0 + 5
+    forged = edges("2", 9, term=MAX_TERM, **{"1": 0.01, "3": 0.01})
+    out = graphs(one.handle(EdgesReceived(forged, now)))
+    assert one.max_term < MAX_TERM
+    plausible = edges("3", 9, term=announced[-1].term + 500, **{"2": 0.01, "4": 0.01})
+    out += graphs(one.handle(EdgesReceived(plausible, now + 0.1))) + settle(one, now + 0.2)
+    outbid = max(out, key=lambda g: g.order())
+    assert outbid.term > announced[-1].term + 500
