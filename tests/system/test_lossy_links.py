@@ -32,7 +32,7 @@ from tests.system.test_partitions import (
     SIDE_A,
     SIDE_B,
     Watched,
-    aligned_in_frame,
+    merged_under,
     running_split_team,
 )
 
@@ -139,12 +139,7 @@ def test_a_lossy_link_never_aligns_through_the_dead_and_recovers(
     everyone = SIDE_A + SIDE_B
     lease_s = LEASE_MS / 1000.0
 
-    def merged(line: dict) -> bool:
-        return (
-            line["graph"] is not None
-            and line["graph"]["anchor"] == optimal
-            and aligned_in_frame(line, everyone, optimal, 1.0)
-        )
+    merged = merged_under(optimal, everyone)
 
     watched_.wait(merged, 90.0, "the team aligned under the optimal anchor")
     for how in faults:

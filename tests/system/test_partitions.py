@@ -62,6 +62,17 @@ class Watched:
         with self.lock:
             return [line for line in self.lines if line["t"] >= t]
 
+    def follow(self, watcher: subprocess.Popen[str]) -> None:
+        """Read ``tests.netwatch``'s JSON lines in the background."""
+
+        def read() -> None:
+            assert watcher.stdout is not None
+            for text in watcher.stdout:
+                with self.lock:
+                    self.lines.append(json.loads(text))
+
+        threading.Thread(target=read, daemon=True).start()
+
     def wait(self, predicate: Callable[[dict], bool], timeout_s: float, what: str) -> float:
         started = time.time()
         while time.time() - started < timeout_s:
@@ -74,6 +85,19 @@ class Watched:
 
 def poses_in(line: dict, robots: tuple[str, ...]) -> dict[str, list]:
     return {r: p for r, p in line["poses"].items() if r in robots}
+
+
+def merged_under(anchor: str, robots: tuple[str, ...]) -> Callable[[dict], bool]:
+    """A line where the graph's anchor is ``anchor`` and all ``robots`` are aligned in its frame."""
+
+    def merged(line: dict) -> bool:
+        return (
+            line["graph"] is not None
+            and line["graph"]["anchor"] == anchor
+            and aligned_in_frame(line, robots, anchor, 1.0)
+        )
+
+    return merged
 
 
 def aligned_in_frame(line: dict, robots: tuple[str, ...], frame: str, fresh_s: float) -> bool:
@@ -138,14 +162,7 @@ def running_split_team(tmp_path: Path, lease_ms: int) -> Iterator[tuple[NetLab, 
             lab.command("C", watch), stdout=subprocess.PIPE, stderr=log, text=True, cwd=ROOT
         )
         procs.append(watcher)  # type: ignore[arg-type]
-
-        def read() -> None:
-            assert watcher.stdout is not None
-            for text in watcher.stdout:
-                with watched.lock:
-                    watched.lines.append(json.loads(text))
-
-        threading.Thread(target=read, daemon=True).start()
+        watched.follow(watcher)
         yield lab, watched, team
     finally:
         terminate(procs, grace_s=5.0)
@@ -164,11 +181,7 @@ def test_a_partition_keeps_two_aligned_frames_and_heals_into_the_optimal_one(spl
     everyone = SIDE_A + SIDE_B
     lease_s = LEASE_MS / 1000.0
     watched.wait(
-        lambda line: (
-            line["graph"] is not None
-            and line["graph"]["anchor"] == optimal
-            and aligned_in_frame(line, everyone, optimal, 1.0)
-        ),
+        merged_under(optimal, everyone),
         90.0,
         "the team aligned under the optimal anchor",
     )
@@ -197,11 +210,7 @@ def test_a_partition_keeps_two_aligned_frames_and_heals_into_the_optimal_one(spl
     healed = time.time()
     lab.heal(["A"], ["B"])
     watched.wait(
-        lambda line: (
-            line["graph"] is not None
-            and line["graph"]["anchor"] == optimal
-            and aligned_in_frame(line, everyone, optimal, 1.0)
-        ),
+        merged_under(optimal, everyone),
         lease_s + 2.0 + 8.0,
         "the team merged into the optimal frame",
     )

@@ -12,10 +12,8 @@ fences. The routers are plain Zenoh sessions in router mode (``tests.netwatch --
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,7 +28,14 @@ from ctrlgraph.runtime.processes import agent_command, terminate
 from ctrlgraph.runtime.zenoh_transport import ZenohOptions
 from sim_harness.static_world import world_command
 from tests.netlab import NetLab, unavailable
-from tests.system.test_partitions import SIDE_A, SIDE_B, Watched, aligned_in_frame, side_anchor
+from tests.system.test_partitions import (
+    SIDE_A,
+    SIDE_B,
+    Watched,
+    aligned_in_frame,
+    merged_under,
+    side_anchor,
+)
 
 REASON = unavailable()
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(REASON is not None, reason=REASON or "")]
@@ -86,14 +91,7 @@ def routed_team(tmp_path: Path) -> Iterator[tuple[NetLab, Watched]]:
             lab.command("C", watch), stdout=subprocess.PIPE, stderr=log, text=True, cwd=ROOT
         )
         procs.append(watcher)  # type: ignore[arg-type]
-
-        def read() -> None:
-            assert watcher.stdout is not None
-            for text in watcher.stdout:
-                with watched.lock:
-                    watched.lines.append(json.loads(text))
-
-        threading.Thread(target=read, daemon=True).start()
+        watched.follow(watcher)
         yield lab, watched
     finally:
         terminate(procs, grace_s=5.0)
@@ -112,12 +110,7 @@ def test_cut_routers_keep_two_frames_and_heal_into_the_optimal_one(routed_team) 
     everyone = SIDE_A + SIDE_B
     lease_s = LEASE_MS / 1000.0
 
-    def merged(line: dict) -> bool:
-        return (
-            line["graph"] is not None
-            and line["graph"]["anchor"] == optimal
-            and aligned_in_frame(line, everyone, optimal, 1.0)
-        )
+    merged = merged_under(optimal, everyone)
 
     watched.wait(merged, 90.0, "the team aligned under the optimal anchor")
     cut = time.time()
