@@ -35,6 +35,12 @@ natural order -- computes and announces.
   liveliness token goes. A sender that lies about ``seq`` (or restarted without its token
   dropping) thus holds a robot's edges for at most ``edges_stale_s``. Edges of robots that hold
   no token are kept for at most :data:`MAX_TOKENLESS_EDGES` robots (the most recently received).
+- **Robots counted from their edges**: Zenoh 1.10 at times never reports a token re-declared by
+  a peer (or held while we were stopped past our lease), although that robot's messages keep
+  arriving. A robot without a token whose edges keep coming -- at least
+  :data:`TOKENLESS_LIVE_MESSAGES` of them, none more than ``edges_stale_s`` apart, over
+  ``tokenless_live_s`` -- counts as live until they stop for ``edges_stale_s`` (or its token
+  appears). Such robots are among the :data:`MAX_TOKENLESS_EDGES` kept; each change is logged.
 - **Recompute only when connectivity changes** (a robot joins or leaves, an edge appears or
   disappears) or when an edge's folded weight drifts by more than ``drift_threshold``; bursts are
   debounced by ``debounce_s``. A result identical to the current graph is not re-announced as a
@@ -89,6 +95,7 @@ from protocol.messages import (
 __all__ = [
     "MAX_TERM_AHEAD_MS",
     "MAX_TOKENLESS_EDGES",
+    "TOKENLESS_LIVE_MESSAGES",
     "ControlGraphSeen",
     "CoordinatorConfig",
     "CoordinatorCore",
@@ -104,6 +111,10 @@ MAX_TOKENLESS_EDGES = 16
 before their token); beyond it the least recently received go first."""
 
 
+TOKENLESS_LIVE_MESSAGES = 3
+"""Edges messages in a row (``edges_stale_s`` apart at most) that count a robot without a token."""
+
+
 MAX_TERM_AHEAD_MS = 86_400_000
 """How far ahead of our clock (one day) a term that robots' edges report may be to count."""
 
@@ -116,6 +127,8 @@ class CoordinatorConfig:
     when they are not refreshed (a few of the agents' 1 s edges heartbeats; module docstring).
     ``join_grace_s`` is how long a robot whose token appeared may be waited for before its first
     edges (about one edges heartbeat; 0 counts robots at once, as before the settled start).
+    ``tokenless_live_s`` is how long a robot's edges must keep coming without its liveliness
+    token before it counts as live anyway (module docstring; 0 never counts such robots).
     """
 
     team: str
@@ -131,6 +144,7 @@ class CoordinatorConfig:
     edges_stale_s: float = 3.0
     bounds: tuple[Bound, ...] = ()
     join_grace_s: float = 1.0
+    tokenless_live_s: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -179,7 +193,9 @@ class CoordinatorCore:
         self._key = keys.control_graph_key(config.team, config.candidate_id)
         self.edges: dict[str, Edges] = {}  # robot -> its latest accepted edges
         self._edges_at: dict[str, float] = {}  # robot -> when they were accepted (our clock)
-        self._tokenless: OrderedDict[str, None] = OrderedDict()  # robots in edges without a token
+        # Robots whose edges come without a token: since when, and how many in a row.
+        self._tokenless: OrderedDict[str, tuple[float, int]] = OrderedDict()
+        self._edge_live: set[str] = set()  # tokenless robots counted live from their edges
         self.live_robots: frozenset[str] = frozenset()
         self._members: frozenset[str] = frozenset()  # the live robots considered
         self.live_candidates: frozenset[str] = frozenset()
@@ -253,6 +269,7 @@ class CoordinatorCore:
         ):
             return  # older than what we hold, and what we hold is fresh
         first = held is None
+        previous_at = self._edges_at.get(robot)
         self.edges[robot] = message
         self._edges_at[robot] = now
         if robot in self.live_robots:
@@ -260,19 +277,69 @@ class CoordinatorCore:
             if self._joining.pop(robot, None) is not None:
                 self._update_members(out)
         if robot not in self.live_robots:
-            self._tokenless[robot] = None
-            self._tokenless.move_to_end(robot)
-            while len(self._tokenless) > MAX_TOKENLESS_EDGES:
-                self._forget_edges(self._tokenless.popitem(last=False)[0])
-            return  # not a member: nothing to recompute
+            self._on_tokenless_edges(robot, previous_at, now, out)
+            return
         if first and len(self.live_robots) > MAX_ROBOTS:
             self._update_members(out)
         self._check(now, robot)
+
+    def _on_tokenless_edges(
+        self, robot: str, previous_at: float | None, now: float, out: list[Publish | LogLine]
+    ) -> None:
+        """Edges of a robot without a token: kept, and counted live once they keep coming."""
+        since, heard = self._tokenless.pop(robot, (now, 0))
+        if previous_at is None or _elapsed(now, previous_at, self.config.edges_stale_s):
+            since, heard = now, 0  # a new run of messages
+        heard = min(heard + 1, TOKENLESS_LIVE_MESSAGES)
+        self._tokenless[robot] = (since, heard)
+        evicted = False
+        while len(self._tokenless) > MAX_TOKENLESS_EDGES:
+            stalest = next(iter(self._tokenless))
+            evicted |= stalest in self._edge_live
+            self._forget_edges(stalest)
+        if evicted:
+            self._left = True
+            self._update_members(out)
+            self._check(now)
+        if robot in self._edge_live:
+            self._check(now, robot)
+            return
+        wait = self.config.tokenless_live_s
+        if wait <= 0 or heard < TOKENLESS_LIVE_MESSAGES or not now - since >= wait:
+            return  # not a member (yet): nothing to recompute
+        self._edge_live.add(robot)
+        out.append(
+            LogLine(
+                "warning",
+                f"robot {robot}: its edges have kept coming for {now - since:.1f} s but its "
+                "liveliness token was never reported; counting it live from its edges",
+            )
+        )
+        self._update_members(out)
+        self._check(now, robot)
+
+    def _expire_edge_live(self, now: float, out: list[Publish | LogLine]) -> None:
+        """Robots counted from their edges are gone once those stop for ``edges_stale_s``."""
+        stale = self.config.edges_stale_s
+        gone = [r for r in self._edge_live if _elapsed(now, self._edges_at[r], stale)]
+        for robot in gone:
+            self._forget_edges(robot)
+            out.append(
+                LogLine(
+                    "info",
+                    f"robot {robot} (counted from its edges) sent none for {stale:g} s: gone",
+                )
+            )
+        if gone:
+            self._left = True
+            self._update_members(out)
+            self._check(now)
 
     def _forget_edges(self, robot: str) -> None:
         self.edges.pop(robot, None)
         self._edges_at.pop(robot, None)
         self._tokenless.pop(robot, None)
+        self._edge_live.discard(robot)
 
     def _on_robots(self, live: frozenset[str], now: float, out: list[Publish | LogLine]) -> None:
         # What a robot said is scoped to its liveliness session: forgotten when its token goes.
@@ -282,6 +349,7 @@ class CoordinatorCore:
             self._left = True
         for joined in live - self.live_robots:
             self._tokenless.pop(joined, None)  # its edges (if any) are a member's now
+            self._edge_live.discard(joined)  # if counted from its edges: its token is in at last
             if joined not in self.edges and self.config.join_grace_s > 0:
                 self._joining[joined] = now + self.config.join_grace_s
             elif joined in self.edges:
@@ -296,7 +364,7 @@ class CoordinatorCore:
         Beyond the largest team a control graph can describe, robots whose edges we hold (every
         running agent sends them) come first, then the lowest ids.
         """
-        live = self.live_robots - self._joining.keys()
+        live = (self.live_robots | self._edge_live) - self._joining.keys()
         if len(live) <= MAX_ROBOTS:
             self._members = live
             self._too_many_logged = False
@@ -539,6 +607,8 @@ class CoordinatorCore:
 
     # -- computing and announcing -----------------------------------------------------------
     def _step(self, now: float, out: list[Publish | LogLine]) -> None:
+        if self._edge_live:
+            self._expire_edge_live(now, out)
         if self._joining:
             # Joiners whose grace ran out count without edges (a clock step back ends it too).
             # In insertion order, which is deadline order on a monotonic clock: O(expired).

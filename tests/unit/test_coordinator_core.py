@@ -466,3 +466,91 @@ def test_beyond_the_largest_team_robots_sending_edges_come_first() -> None:
     assert [
         c for c in core.handle(RobotsChanged(fakes | {"a"}, 2.0)) if isinstance(c, LogLine)
     ] == []
+
+
+# -- robots counted from their edges ------------------------------------------------------------
+
+
+def test_a_robot_whose_token_zenoh_never_reports_counts_once_its_edges_keep_coming() -> None:
+    """Zenoh 1.10 at times never reports a re-declared token; the robot's edges still arrive."""
+    core = elected_core(debounce_s=0.01, edges_stale_s=3.0, tokenless_live_s=3.0)
+    core.handle(RobotsChanged(frozenset({"a", "b"}), 1.0))
+    core.handle(EdgesReceived(edges("a", 1, b=0.02), 1.0))
+    core.handle(EdgesReceived(edges("b", 1, a=0.02), 1.0))
+    core.handle(Tick(1.1))
+    assert core.current is not None and set(core.current.members) == {"a", "b"}
+    core.handle(RobotsChanged(frozenset({"a"}), 2.0))  # b's token "goes" (it is still running)
+    core.handle(Tick(2.1))
+    assert set(core.current.members) == {"a"}
+    lines: list[str] = []
+    for k, now in enumerate((2.5, 3.5, 4.5, 5.4)):  # heartbeats, not yet tokenless_live_s
+        out = core.handle(EdgesReceived(edges("b", 2 + k, a=0.02), now))
+        lines += [c.text for c in out if isinstance(c, LogLine)]
+        core.handle(Tick(now + 0.05))
+        assert set(core.current.members) == {"a"}, now
+    out = core.handle(EdgesReceived(edges("b", 6, a=0.02), 5.5))  # 3 s of edges in a row
+    lines += [c.text for c in out if isinstance(c, LogLine)]
+    core.handle(Tick(5.6))
+    assert set(core.current.members) == {"a", "b"}
+    assert any("robot b" in line and "liveliness token" in line for line in lines), lines
+    # Its token reported at last: nothing changes.
+    epoch = core.current.epoch
+    core.handle(RobotsChanged(frozenset({"a", "b"}), 6.0))
+    core.handle(Tick(6.1))
+    assert set(core.current.members) == {"a", "b"} and core.current.epoch == epoch
+
+
+def test_a_robot_counted_from_its_edges_goes_when_they_stop() -> None:
+    core = elected_core(debounce_s=0.01, edges_stale_s=3.0, tokenless_live_s=2.0)
+    core.handle(RobotsChanged(frozenset({"a"}), 0.0))
+    core.handle(EdgesReceived(edges("a", 1, b=0.02), 0.0))
+    for k in range(4):
+        core.handle(EdgesReceived(edges("b", 1 + k, a=0.02), 1.0 + k))
+    core.handle(Tick(4.1))
+    assert core.current is not None and set(core.current.members) == {"a", "b"}
+    core.handle(Tick(6.9))  # the last edges at 4.0: still within edges_stale_s
+    assert set(core.current.members) == {"a", "b"}
+    out = core.handle(Tick(7.0))
+    core.handle(Tick(7.1))
+    assert set(core.current.members) == {"a"} and "b" not in core.edges
+    assert any("b (counted from its edges)" in c.text for c in out if isinstance(c, LogLine))
+
+
+def test_edges_with_gaps_or_too_few_of_them_do_not_count_a_robot() -> None:
+    core = elected_core(debounce_s=0.01, edges_stale_s=3.0, tokenless_live_s=3.0)
+    core.handle(RobotsChanged(frozenset({"a"}), 0.0))
+    core.handle(EdgesReceived(edges("a", 1, b=0.02, c=0.02), 0.0))
+    # b: a message every 3.5 s (gaps longer than edges_stale_s) -- never a run of three.
+    # c: two messages 3 s apart -- long enough, but too few.
+    for k in range(5):
+        core.handle(EdgesReceived(edges("b", 1 + k, a=0.02), 1.0 + 3.5 * k))
+    core.handle(EdgesReceived(edges("c", 1, a=0.02), 1.0))
+    core.handle(EdgesReceived(edges("c", 2, a=0.02), 4.0))
+    core.handle(Tick(16.0))
+    assert core.current is not None and set(core.current.members) == {"a"}
+
+
+def test_zero_tokenless_live_s_never_counts_a_robot_without_a_token() -> None:
+    core = elected_core(debounce_s=0.01, tokenless_live_s=0.0)
+    core.handle(RobotsChanged(frozenset({"a"}), 0.0))
+    core.handle(EdgesReceived(edges("a", 1, b=0.02), 0.0))
+    for k in range(20):
+        core.handle(EdgesReceived(edges("b", 1 + k, a=0.02), 1.0 + 0.5 * k))
+    core.handle(Tick(12.0))
+    assert core.current is not None and set(core.current.members) == {"a"}
+
+
+def test_a_flood_of_tokenless_ids_evicts_a_robot_counted_from_its_edges() -> None:
+    """At most MAX_TOKENLESS_EDGES robots without a token are kept, counted ones included."""
+    core = elected_core(debounce_s=0.01, tokenless_live_s=1.0)
+    core.handle(RobotsChanged(frozenset({"a"}), 0.0))
+    core.handle(EdgesReceived(edges("a", 1, b=0.02), 0.0))
+    for k in range(3):
+        core.handle(EdgesReceived(edges("b", 1 + k, a=0.02), 1.0 + 0.5 * k))
+    core.handle(Tick(2.1))
+    assert core.current is not None and set(core.current.members) == {"a", "b"}
+    for k in range(MAX_TOKENLESS_EDGES):
+        core.handle(EdgesReceived(edges(f"fake{k}", 1, a=0.02), 2.2 + k * 0.001))
+    core.handle(Tick(2.5))
+    assert set(core.current.members) == {"a"}
+    assert len(core.edges) <= MAX_TOKENLESS_EDGES + 1
