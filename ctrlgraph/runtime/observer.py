@@ -71,6 +71,7 @@ class TeamView:
         lines = [
             f"robots {len(self.robots)} | coordinator {self.coordinator or '-'} | "
             f"anchor {graph.anchor if graph else '-'} | epoch {graph.epoch if graph else '-'}"
+            + (f" (term {graph.term})" if graph else "")
         ]
         for robot in natural_sorted(self.robots | set(self.poses)):
             pose = self.poses.get(robot)
@@ -86,6 +87,8 @@ class TeamView:
             hops = pose.hops if pose else "-"
             alive = "alive" if robot in self.robots else "gone"
             parent = link.parent if link else "-"
+            if pose is not None and graph is not None and pose.version != graph.version:
+                where += f" in epoch {pose.epoch} (term {pose.term})"  # not the graph shown
             lines.append(
                 f"  {robot:<8} {alive:<6} {state:<8} frame {frame:<6} parent {parent:<6} "
                 f"hops {hops!s:<3} {where}"
