@@ -71,7 +71,7 @@ class TeamView:
         lines = [
             f"robots {len(self.robots)} | coordinator {self.coordinator or '-'} | "
             f"anchor {graph.anchor if graph else '-'} | epoch {graph.epoch if graph else '-'}"
-            + (f" (term {graph.term})" if graph else "")
+            + (f" (term {graph.term}) | {len(graph.members)} members" if graph else "")
         ]
         for robot in natural_sorted(self.robots | set(self.poses)):
             pose = self.poses.get(robot)
