@@ -8,6 +8,7 @@ import sys
 BENCHMARKS = {
     "anchor": "benchmarks.anchor",
     "chaos": "benchmarks.chaos",
+    "footprint": "benchmarks.footprint",
     "fuzz": "benchmarks.fuzz",
     "ingest": "benchmarks.ingest",
     "ros2": "benchmarks.ros2",
