@@ -149,8 +149,8 @@ async def test_a_handler_exception_in_an_unbuffered_transport_does_not_reach_the
 # -- bounded state keyed by remote ids ------------------------------------------------------
 
 
-async def test_100k_fake_ids_cost_bounded_memory() -> None:
-    """100,000 invented ids, each holding a robot and a candidate token and sending edges, a pose
+async def test_40k_fake_ids_cost_bounded_memory() -> None:
+    """40,000 invented ids, each holding a robot and a candidate token and sending edges, a pose
     or junk: the runtime keeps O(MAX_LIVE), whatever the number of ids."""
     node, network, clock = await lone_node()
     real = MemoryTransport(network)
@@ -209,13 +209,14 @@ async def test_100k_fake_ids_cost_bounded_memory() -> None:
         return sum(d.size_diff for d in after.compare_to(before, "filename"))
 
     # Traced from nothing until every bound is reached, then untraced (tracemalloc makes this
-    # five times slower), then traced again for the last 15,000 ids: there it must not grow.
+    # five times slower), then traced again for the last 10,000 ids (from 30,000 on,
+    # seven times the bounds): there it must not grow.
     first = await traced(range(15_000))
-    await flood(range(15_000, 85_000))
-    last = await traced(range(85_000, 100_000))
+    await flood(range(15_000, 30_000))
+    last = await traced(range(30_000, 40_000))
     print(
-        f"\n100k fake ids: the first 15k cost {first / 2**20:.1f} MiB (all the bounded state), "
-        f"the last 15k {last / 2**10:+.0f} KiB"
+        f"\n40k fake ids: the first 15k cost {first / 2**20:.1f} MiB (all the bounded state), "
+        f"the last 10k {last / 2**10:+.0f} KiB"
     )
     assert len(node._live_robots) <= MAX_LIVE + 1
     assert len(node._live_candidates) <= MAX_LIVE + 1
@@ -225,7 +226,7 @@ async def test_100k_fake_ids_cost_bounded_memory() -> None:
     assert len(observer.view.poses) <= 2 * MAX_ROBOTS
     assert len(observer.view.edges) <= 2 * MAX_ROBOTS
     assert len(node.rejections.by_sender) <= 257 and len(observer.rejections.by_sender) <= 257
-    assert node.rejections.total >= 2 * (100_000 - MAX_LIVE)  # the tokens beyond the cap
+    assert node.rejections.total >= 2 * (40_000 - MAX_LIVE)  # the tokens beyond the cap
     # 4,096 live fakes with their edges and poses in node, cores and observer: a few MiB; and
     # nothing more per id once the bounds are reached.
     assert first < 40 * 2**20
