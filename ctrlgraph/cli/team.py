@@ -38,6 +38,7 @@ from ctrlgraph.runtime.zenoh_transport import DEFAULT_LEASE_MS, ZenohOptions
 if TYPE_CHECKING:
     from coordinator.sensors import SensorModel
     from coordinator.teamfile import Team
+    from ctrlgraph.runtime.forkserver import ForkServer
     from ctrlgraph.runtime.node import Node
 
 __all__ = ["UpPlan", "add_commands", "agent_sensors", "plan_up", "run_async"]
@@ -346,22 +347,28 @@ def _selection_problem(args: argparse.Namespace, team: Team) -> str | None:
 
 
 async def _run_up(args: argparse.Namespace, plan: UpPlan) -> int:
-    import subprocess
-
+    from ctrlgraph.runtime.forkserver import ForkServerError, is_agent_command
     from ctrlgraph.runtime.lifecycle import repeat, stop_on_signals
     from ctrlgraph.runtime.observer import TeamObserver
-    from ctrlgraph.runtime.processes import spawn, terminate
+    from ctrlgraph.runtime.processes import Child, spawn, terminate
     from ctrlgraph.runtime.zenoh_transport import open_transport
 
-    transport = await open_transport(plan.observer)
     started = time.monotonic()
 
     def report(text: str) -> None:
         print(f"[{time.monotonic() - started:7.2f}s] {text}", flush=True)
 
+    # The agent server first: it imports while our session opens and the world starts.
+    server = _agent_server(args, plan, report)
+    try:
+        transport = await open_transport(plan.observer)
+    except BaseException:
+        if server is not None:
+            server.close()
+        raise
     observer = TeamObserver(transport, plan.team, on_change=report)
     observer.start()
-    children: dict[str, subprocess.Popen[bytes]] = {}
+    children: dict[str, Child] = {}
     status = 0
 
     def watch_children() -> bool:
@@ -384,6 +391,13 @@ async def _run_up(args: argparse.Namespace, plan: UpPlan) -> int:
 
     try:
         for label, command in plan.commands:
+            if server is not None and is_agent_command(command):
+                try:
+                    children[label] = server.spawn(command)
+                    continue
+                except ForkServerError as err:
+                    report(f"{err}; starting the remaining agents with exec")
+                    server = None
             children[label] = spawn(command)
         agents = sum(1 for label in children if label not in ("world", "ros2"))
         world = " and a world" if "world" in children else " (no world)"
@@ -398,8 +412,27 @@ async def _run_up(args: argparse.Namespace, plan: UpPlan) -> int:
     finally:
         observer.close()
         terminate(children.values(), grace_s=5.0)
+        if server is not None:
+            server.close()
         await transport.close()
     return status
+
+
+def _agent_server(
+    args: argparse.Namespace, plan: UpPlan, report: Callable[[str], None]
+) -> ForkServer | None:
+    """The fork server of ``--agent-start fork`` (docs/operations.md), if it can start."""
+    from ctrlgraph.runtime.forkserver import ForkServer, is_agent_command
+
+    agents = [command for _, command in plan.commands if is_agent_command(command)]
+    if args.agent_start != "fork" or not agents or not sys.platform.startswith("linux"):
+        return None
+    room = max(len("\0".join(command).encode()) + 1 for command in agents)
+    try:
+        return ForkServer(team=plan.team, room=room)
+    except OSError as err:
+        report(f"cannot start the agent server ({err}); starting agents with exec")
+        return None
 
 
 # -- watch -------------------------------------------------------------------------------------
@@ -577,6 +610,13 @@ def add_commands(commands: Any) -> None:
         help="agents fed from ROS 2 topics, the team mirrored onto ROS 2 (docs/ros2.md)",
     )
     up.add_argument("--agent-log-level", type=str.lower, choices=LOG_LEVELS, default="warning")
+    up.add_argument(
+        "--agent-start",
+        choices=("fork", "exec"),
+        default="fork",
+        help="fork: every agent forked from one pre-imported agent server (shared memory, "
+        "fast start; Linux); exec: one new Python process per agent (default: fork)",
+    )
     up.set_defaults(handler=_up)
 
     watch = commands.add_parser(

@@ -16,12 +16,13 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterable, Sequence
+from typing import Protocol
 
 from coordinator.core import CoordinatorConfig
 from ctrlgraph.runtime.options import coordinator_argv, zenoh_argv
 from ctrlgraph.runtime.zenoh_transport import ZenohOptions
 
-__all__ = ["agent_command", "free_port", "spawn", "terminate"]
+__all__ = ["Child", "agent_command", "die_with_parent", "free_port", "spawn", "terminate"]
 
 
 def free_port() -> int:
@@ -59,7 +60,20 @@ def agent_command(
     return command + zenoh_argv(zenoh)
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
+class Child(Protocol):
+    """What a supervisor needs of a child: a :class:`subprocess.Popen`, or a forked agent."""
+
+    pid: int
+    returncode: int | None
+
+    def poll(self) -> int | None: ...  # noqa: D102
+    def wait(self, timeout: float | None = None) -> int: ...  # noqa: D102
+    def send_signal(self, number: int) -> None: ...  # noqa: D102
+    def kill(self) -> None: ...  # noqa: D102
+
+
+def die_with_parent() -> None:
+    """Ask for SIGTERM when our parent dies (Linux; runs in a child between fork and exec)."""
     with contextlib.suppress(Exception):
         import ctypes
 
@@ -72,11 +86,11 @@ def spawn(command: Sequence[str], *, quiet: bool = False) -> subprocess.Popen[by
         list(command),
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL if quiet else None,
-        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+        preexec_fn=die_with_parent if sys.platform.startswith("linux") else None,
     )
 
 
-def terminate(processes: Iterable[subprocess.Popen[bytes]], *, grace_s: float = 10.0) -> None:
+def terminate(processes: Iterable[Child], *, grace_s: float = 10.0) -> None:
     """SIGTERM every live process, wait up to ``grace_s`` in all, then SIGKILL what is left."""
     children = list(processes)
     for child in children:
