@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import threading
 import time
 
@@ -61,14 +60,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"{base}/{args.parent}/pose", zenoh.handlers.Callback(on_parent, indirect=False)
             )
         )
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    stop.wait()
-    for subscriber in subscribers:
-        subscriber.undeclare()  # type: ignore[no-untyped-call]
-    session.close()  # type: ignore[no-untyped-call]
-    return 0
+    # The subscriptions live until SIGTERM ends the process (its default action).
+    threading.Event().wait()
+    return 0 if subscribers else 1
 
 
 if __name__ == "__main__":

@@ -209,7 +209,11 @@ async def footprint(mode: str, folder: Path, count: int, window_s: float) -> dic
             for peer in bare.values():
                 peer.send_signal(signal.SIGTERM)
             for peer in bare.values():
-                peer.wait(10)
+                try:
+                    peer.wait(10)
+                except subprocess.TimeoutExpired:
+                    peer.kill()
+                    peer.wait()
     threads: dict[str, dict[str, float]] = {}
     for name in watched:
         threads[name] = {
