@@ -87,6 +87,9 @@ class RosFedTransport:
     async def live_tokens(self, key_expr: str, *, timeout_s: float) -> list[str]:  # noqa: D102
         return await self.inner.live_tokens(key_expr, timeout_s=timeout_s)
 
+    async def reopen(self) -> None:  # noqa: D102
+        await self.inner.reopen()
+
     async def close(self) -> None:  # noqa: D102
         self._callbacks.clear()
         await self.inner.close()

@@ -108,6 +108,7 @@ class MemoryTransport:
         self._handles: list[_Handle] = []
         self.published: list[tuple[str, bytes]] = []
         self.dropped: collections.Counter[str] = collections.Counter()
+        self.reopened = 0
 
     def _count_drop(self, name: str, reason: str) -> None:
         self.dropped[f"{name}: {reason}"] += 1
@@ -186,6 +187,10 @@ class MemoryTransport:
     async def live_tokens(self, key_expr: str, *, timeout_s: float) -> list[str]:  # noqa: D102
         await asyncio.sleep(0)
         return sorted(key for key in self.network.tokens if key_matches(key_expr, key))
+
+    async def reopen(self) -> None:  # noqa: D102
+        await asyncio.sleep(0)  # nothing is ever lost here; counted for the tests
+        self.reopened += 1
 
     async def close(self) -> None:  # noqa: D102
         for handle in reversed(self._handles):

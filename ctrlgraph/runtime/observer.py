@@ -10,12 +10,21 @@ tables that keep live robots first), payloads are size-checked per topic before 
 handler and callback is contained (counted, logged once per kind), and :meth:`TeamObserver.tick`
 logs a summary line of what was rejected at most every
 :data:`~ctrlgraph.runtime.rejections.SUMMARY_S`.
+
+**Self-healing.** After link stalls, Zenoh 1.10 at times leaves a session that never again hears
+a peer's token or samples although the rest of the team does (docs/operations.md, "Lossy
+links"). :meth:`TeamObserver.tick` therefore checks two symptoms of that and, seeing one, has
+the transport reopen its session (:meth:`~ctrlgraph.runtime.transport.Transport.reopen`; at most
+every :data:`REOPEN_INTERVAL_S`, logged): the elected coordinator, which re-announces every
+second, unheard for :data:`GRAPH_SILENCE_S` while robots are live; or a member of its current
+graph whose token we have not seen for :data:`MISSING_MEMBER_S`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -30,12 +39,27 @@ from protocol.ids import natural_sorted
 from protocol.inbound import decode_on_key
 from protocol.messages import ControlGraphMessage, Edges, Message, Pose, RemoteProtocolError
 
-__all__ = ["MAX_ROBOTS", "TeamObserver", "TeamView"]
+__all__ = [
+    "GRAPH_SILENCE_S",
+    "MAX_ROBOTS",
+    "MISSING_MEMBER_S",
+    "REOPEN_INTERVAL_S",
+    "TeamObserver",
+    "TeamView",
+]
 
 # At most this many live robots (and candidates) are taken from liveliness tokens, and per-robot
 # state of robots that hold no liveliness token is kept for at most this many.
 MAX_ROBOTS = 4096
 _T = TypeVar("_T")
+
+GRAPH_SILENCE_S = 4.0
+"""The elected coordinator unheard this long (four re-announcements) while robots are live: the
+session is reopened."""
+MISSING_MEMBER_S = 10.0
+"""A member of the current graph without a token in our view this long: the session is reopened."""
+REOPEN_INTERVAL_S = 15.0
+"""At most one reopening in this long."""
 
 log = logging.getLogger("ctrlgraph.observer")
 
@@ -120,6 +144,12 @@ class TeamObserver:
         self._candidates: set[str] = set()
         self._candidates_due = False
         self._membership_lines = LineLimiter()
+        self._coordinator_since = self.clock.now()  # when the elected coordinator became it
+        self._graph_heard_at = -math.inf  # the elected coordinator's latest announcement
+        self._missing_since: dict[str, float] = {}  # members without a token in our view
+        self._reopen_at = -math.inf
+        self._reopening: asyncio.Task[None] | None = None
+        self.reopened = 0
 
     def _contained(self, where: str, call: Callable[..., object]) -> Callable[..., None]:
         def contained(*args: Any) -> None:
@@ -189,8 +219,12 @@ class TeamObserver:
             graph(key, payload)
 
     def tick(self) -> None:
-        """Log a summary of what was rejected or failed, at most every ``SUMMARY_S``."""
+        """Log a summary of what was rejected or failed, at most every ``SUMMARY_S``.
+
+        Also heals a session that stopped hearing part of the team (module docstring).
+        """
         self._flush_candidates()
+        self._check_session(self.clock.now())
         hidden = self._membership_lines.take_suppressed()
         if hidden:
             self._changed(f"{hidden} more robot(s) joined or left ({len(self.view.robots)} alive)")
@@ -201,8 +235,57 @@ class TeamObserver:
         if faults is not None:
             log.warning("[observer %s] %s", self.team, faults)
 
+    def _check_session(self, now: float) -> None:
+        """Reopen the session on a symptom of lost declarations (module docstring)."""
+        view, reason = self.view, None
+        coordinator, graph = view.coordinator, view.graph
+        heard = max(self._graph_heard_at, self._coordinator_since)
+        if coordinator is not None and view.robots and now - heard > GRAPH_SILENCE_S:
+            reason = (
+                f"nothing from the elected coordinator {coordinator} for {now - heard:.1f} s "
+                "(it re-announces every second)"
+            )
+        elif graph is not None and graph.coordinator == coordinator:
+            missing = {m for m in graph.members if m not in view.robots}
+            for robot in list(self._missing_since):
+                if robot not in missing:
+                    del self._missing_since[robot]
+            for robot in missing:
+                self._missing_since.setdefault(robot, now)
+            if self._missing_since:
+                robot, since = min(self._missing_since.items(), key=lambda item: item[1])
+                if now - since > MISSING_MEMBER_S:
+                    reason = (
+                        f"robot {robot} is in coordinator {coordinator}'s graph, but its token "
+                        f"has not been seen here for {now - since:.1f} s"
+                    )
+        else:
+            self._missing_since.clear()
+        if reason is None or self._reopening is not None:
+            return
+        if 0.0 <= now - self._reopen_at < REOPEN_INTERVAL_S:
+            return
+        self._reopen_at = now
+        log.warning("[observer %s] %s: reopening the Zenoh session", self.team, reason)
+        self._reopening = asyncio.get_running_loop().create_task(self._reopen())
+
+    async def _reopen(self) -> None:
+        try:
+            await self.transport.reopen()
+            self.reopened += 1
+            now = self.clock.now()
+            self._coordinator_since, self._graph_heard_at = now, -math.inf
+            self._missing_since.clear()
+            await self.fetch_current()
+        except Exception as err:
+            self.faults.count("reopening the session", err)
+        finally:
+            self._reopening = None
+
     def close(self) -> None:
         """Undeclare everything."""
+        if self._reopening is not None:
+            self._reopening.cancel()
         for handle in reversed(self._handles):
             handle.close()
         self._handles.clear()
@@ -270,6 +353,7 @@ class TeamObserver:
         before, previous = view.coordinator, view.graph
         took_up = view.follower.candidates_changed(frozenset(self._candidates))
         if view.coordinator != before:
+            self._coordinator_since = self.clock.now()
             self._changed(f"coordinator is now {view.coordinator or '-'}")
         if took_up:
             self._report_graph(previous)
@@ -277,6 +361,8 @@ class TeamObserver:
     def _graph(self, key: str, payload: bytes) -> None:
         message = self._decode(key, payload, "control_graph")
         if isinstance(message, ControlGraphMessage):
+            if message.coordinator == self.view.coordinator:
+                self._graph_heard_at = self.clock.now()
             previous = self.view.graph
             if self.view.follower.offer(message):
                 self._report_graph(previous)

@@ -108,6 +108,12 @@ class Transport(Protocol):
     def live_tokens(self, key_expr: str, *, timeout_s: float) -> Awaitable[list[str]]:
         """The keys of the liveliness tokens alive now under ``key_expr`` (a liveliness query)."""
 
+    async def reopen(self) -> None:
+        """Start again on a fresh session with every declaration made again.
+
+        A no-op where the network cannot lose declarations.
+        """
+
     async def close(self) -> None:
         """Close everything; safe to call twice."""
 

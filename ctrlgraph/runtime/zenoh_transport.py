@@ -30,6 +30,12 @@ working directory), and a file that allows only ``tls`` (or ``quic``) links but 
 endpoint listens on ``tls/[::]:0`` instead of zenoh's default ``tcp/[::]:0``, which it would
 refuse.
 
+:meth:`ZenohTransport.reopen` closes the session and opens a fresh one with the same options,
+making every declaration again (subscriptions keep their inboxes, tokens and queryables their
+keys): the cure for a session whose routing state went inconsistent after link stalls (Zenoh
+1.10 at times never reports a peer's re-declared token, or never routes a peer's samples to a
+subscription again), which only a new session -- a new Zenoh id -- makes every peer redo.
+
 A queryable's handler is called on a Zenoh thread; it must only read a snapshot (the coordinator
 keeps the encoded current graph in an attribute and returns it).
 """
@@ -45,6 +51,7 @@ import os
 import re
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -302,21 +309,42 @@ def _default_listener(config: Any, mode: str) -> None:
 
 
 class _Declared:
-    def __init__(self, undeclare: Any, inbox: Inbox | None = None) -> None:
-        self._undeclare = undeclare
+    """One declaration; ``declare(session)`` makes it on a session and returns its undeclare.
+
+    Kept so that :meth:`ZenohTransport.reopen` can make it again on a fresh session.
+    """
+
+    def __init__(
+        self,
+        declare: Callable[[Any], Callable[[], object]],
+        session: Any,
+        inbox: Inbox | None = None,
+    ) -> None:
+        self._declare = declare
+        self._undeclare: Callable[[], object] | None = declare(session)
         self._inbox = inbox
-        self._closed = False
+        self.closed = False
+
+    def detach(self) -> None:
+        """Undeclare it from the current session (which is about to close)."""
+        undeclare, self._undeclare = self._undeclare, None
+        if undeclare is not None:
+            try:
+                undeclare()
+            except Exception as err:  # the session may already be closed
+                log.debug("undeclare failed: %s", err)
+
+    def redeclare(self, session: Any) -> None:
+        if not self.closed:
+            self._undeclare = self._declare(session)
 
     def close(self) -> None:
-        if self._closed:
+        if self.closed:
             return
-        self._closed = True
+        self.closed = True
         if self._inbox is not None:
             self._inbox.close()
-        try:
-            self._undeclare()
-        except Exception as err:  # the session may already be closed
-            log.debug("undeclare failed: %s", err)
+        self.detach()
 
 
 MAX_LIVE_REPLIES = 2 * 4096
@@ -326,12 +354,17 @@ MAX_LIVE_REPLIES = 2 * 4096
 class ZenohTransport:
     """A :class:`~ctrlgraph.runtime.transport.Transport` over one Zenoh session."""
 
-    def __init__(self, session: Any, loop: asyncio.AbstractEventLoop) -> None:
+    def __init__(
+        self, session: Any, loop: asyncio.AbstractEventLoop, options: ZenohOptions | None = None
+    ) -> None:
         self.session = session
         self.loop = loop
+        self.options = options
         self.dropped: collections.Counter[str] = collections.Counter()
+        self.reopened = 0
         self._declared: list[_Declared] = []
         self._closed = False
+        self._reopening = False
         self._drop_logged: set[str] = set()
         self._drop_lock = threading.Lock()
 
@@ -353,8 +386,8 @@ class ZenohTransport:
         return Inbox(policy, deliver, self.loop.call_soon_threadsafe, on_drop=self._count_drop)
 
     def publish(self, key: str, payload: bytes) -> None:  # noqa: D102
-        if self._closed:
-            return
+        if self._closed or self._reopening:
+            return  # (while reopening: lost, as on a stalled link; everything we put repeats)
         # Plain puts, not declared publishers: with Zenoh 1.10 a declared publisher's key mapping
         # towards a peer can go wrong after lossy links re-establish (samples then arrive on
         # another key, and keep doing so), while a plain put names its key every time
@@ -384,14 +417,17 @@ class ZenohTransport:
             except Exception:  # never let a sample raise on Zenoh's thread
                 self._count_drop(inbox.name, "unreadable")
 
-        subscriber = self.session.declare_subscriber(
-            key_expr, zenoh.handlers.Callback(callback, indirect=False)
-        )
-        return self._keep(_Declared(subscriber.undeclare, buffer))
+        def declare(session: Any) -> Callable[[], object]:
+            handler = zenoh.handlers.Callback(callback, indirect=False)
+            return session.declare_subscriber(key_expr, handler).undeclare  # type: ignore[no-any-return]
+
+        return self._keep(_Declared(declare, self.session, buffer))
 
     def declare_token(self, key: str) -> Closeable:  # noqa: D102
-        token = self.session.liveliness().declare_token(key)
-        return self._keep(_Declared(token.undeclare))
+        def declare(session: Any) -> Callable[[], object]:
+            return session.liveliness().declare_token(key).undeclare  # type: ignore[no-any-return]
+
+        return self._keep(_Declared(declare, self.session))
 
     def watch_liveliness(  # noqa: D102
         self,
@@ -412,10 +448,12 @@ class ZenohTransport:
             except Exception:  # never let a sample raise on Zenoh's thread
                 self._count_drop(policy.name, "unreadable")
 
-        subscriber = self.session.liveliness().declare_subscriber(
-            key_expr, zenoh.handlers.Callback(callback, indirect=False), history=True
-        )
-        return self._keep(_Declared(subscriber.undeclare, buffer))
+        def declare(session: Any) -> Callable[[], object]:
+            handler = zenoh.handlers.Callback(callback, indirect=False)
+            subscriber = session.liveliness().declare_subscriber(key_expr, handler, history=True)
+            return subscriber.undeclare  # type: ignore[no-any-return]
+
+        return self._keep(_Declared(declare, self.session, buffer))
 
     def declare_queryable(self, key: str, handler: QueryHandler) -> Closeable:  # noqa: D102
         import zenoh
@@ -435,10 +473,11 @@ class ZenohTransport:
                 if failures[kind] == 1:  # once per kind, not per query
                     log.exception("queryable %s failed (further failures are counted)", key)
 
-        queryable = self.session.declare_queryable(
-            key, zenoh.handlers.Callback(callback, indirect=False)
-        )
-        return self._keep(_Declared(queryable.undeclare))
+        def declare(session: Any) -> Callable[[], object]:
+            handler = zenoh.handlers.Callback(callback, indirect=False)
+            return session.declare_queryable(key, handler).undeclare  # type: ignore[no-any-return]
+
+        return self._keep(_Declared(declare, self.session))
 
     async def get(self, selector: str, *, timeout_s: float) -> list[tuple[str, bytes]]:  # noqa: D102
         import zenoh
@@ -498,8 +537,40 @@ class ZenohTransport:
         return await asyncio.wait_for(future, timeout_s + 1.0)
 
     def _keep(self, declared: _Declared) -> _Declared:
+        if len(self._declared) >= 64:  # e.g. an agent re-subscribing to its local anchor
+            self._declared = [d for d in self._declared if not d.closed]
         self._declared.append(declared)
         return declared
+
+    async def reopen(self) -> None:  # noqa: D102
+        if self._closed or self._reopening or self.options is None:
+            return
+        import zenoh
+
+        self._reopening = True
+        try:
+            live = [d for d in self._declared if not d.closed]
+            for declared in live:
+                declared.detach()
+            await asyncio.to_thread(self.session.close)
+            config = self.options.to_config()
+            session = None
+            for attempt in range(REOPEN_ATTEMPTS):  # the old listener may take a moment to go
+                try:
+                    session = await asyncio.to_thread(zenoh.open, config)
+                    break
+                except Exception as err:
+                    if attempt == REOPEN_ATTEMPTS - 1:
+                        raise TransportError(_open_failure(self.options, err)) from None
+                    await asyncio.sleep(0.1)
+            assert session is not None
+            self.session = session
+            self._declared = live
+            for declared in live:
+                declared.redeclare(session)
+            self.reopened += 1
+        finally:
+            self._reopening = False
 
     async def close(self) -> None:  # noqa: D102
         if self._closed:
@@ -508,6 +579,10 @@ class ZenohTransport:
         for declared in reversed(self._declared):
             declared.close()
         await asyncio.to_thread(self.session.close)
+
+
+REOPEN_ATTEMPTS = 50
+"""Tries (0.1 s apart) to open the fresh session of :meth:`ZenohTransport.reopen`."""
 
 
 # Zenoh's receive pool, unless the user sets ZENOH_RUNTIME. When a link dies without a FIN (a
@@ -547,7 +622,7 @@ async def open_transport(options: ZenohOptions) -> ZenohTransport:
         except BaseException:
             await asyncio.to_thread(session.close)
             raise
-    return ZenohTransport(session, asyncio.get_running_loop())
+    return ZenohTransport(session, asyncio.get_running_loop(), options)
 
 
 def _open_failure(options: ZenohOptions, error: BaseException) -> str:

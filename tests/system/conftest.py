@@ -77,9 +77,13 @@ class UpRun:
         while not predicate(self.view):
             if time.monotonic() - start > timeout_s:
                 table, log = self.view.table(), self.log()[-3000:]
-                raise AssertionError(f"{what} not met within {timeout_s} s\n{table}\n{log}")
+                healed = f"(the test's observer reopened its session {self.observer.reopened}x)"
+                raise AssertionError(
+                    f"{what} not met within {timeout_s} s {healed}\n{table}\n{log}"
+                )
             if self.process.poll() is not None:
                 raise AssertionError(f"ctrlgraph up exited early\n{self.log()[-3000:]}")
+            self.observer.tick()  # as `watch` does: summaries, and healing its session
             await asyncio.sleep(0.01)
         return time.monotonic() - start
 

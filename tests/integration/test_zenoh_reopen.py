@@ -1,0 +1,76 @@
+"""``ZenohTransport.reopen``: a fresh session on the same endpoint, every declaration made again.
+
+Real Zenoh sessions on loopback: the reopened one listens (as an observer whose endpoint the
+team's processes connect to); the other reconnects by itself.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from tests.integration.conftest import wait_for
+
+pytestmark = pytest.mark.asyncio
+
+
+async def test_reopen_keeps_every_declaration_working(sessions) -> None:
+    a = await sessions(listen=True)
+    b = await sessions()
+    samples: list[tuple[str, bytes]] = []
+    alive_at_a: list[tuple[str, bool]] = []
+    alive_at_b: list[tuple[str, bool]] = []
+    a.subscribe("t/**", lambda k, p: samples.append((k, p)), lossy=False)
+    a.watch_liveliness("t/alive/*", lambda k, up: alive_at_a.append((k, up)))
+    a.declare_queryable("t/q", lambda: b"answer from a")
+    a_token = a.declare_token("t/alive/a")
+    b.watch_liveliness("t/alive/*", lambda k, up: alive_at_b.append((k, up)))
+    b.declare_token("t/alive/b")
+    await wait_for(lambda: ("t/alive/b", True) in alive_at_a and ("t/alive/a", True) in alive_at_b)
+    old_zid = str(a.session.info.zid())
+
+    await a.reopen()
+    assert a.reopened == 1 and str(a.session.info.zid()) != old_zid
+    # b saw the old session's token go and sees the new session's, with no call on b's side.
+    await wait_for(lambda: ("t/alive/a", False) in alive_at_b, timeout_s=20.0)
+    await wait_for(lambda: alive_at_b[-1] == ("t/alive/a", True), timeout_s=20.0)
+    # The liveliness subscription is made again with its history: b's token is reported anew.
+    await wait_for(lambda: alive_at_a.count(("t/alive/b", True)) >= 2, timeout_s=20.0)
+
+    # The subscription still delivers (puts before b knows of it again are lost: keep going).
+    async def keep_publishing() -> None:
+        while True:
+            b.publish("t/x", b"after")
+            await asyncio.sleep(0.02)
+
+    task = asyncio.create_task(keep_publishing())
+    try:
+        await wait_for(lambda: ("t/x", b"after") in samples, timeout_s=20.0)
+    finally:
+        task.cancel()
+    # The queryable answers, and a handle from before the reopening undeclares on the new one.
+    assert await b.get("t/q", timeout_s=2.0) == [("t/q", b"answer from a")]
+    a_token.close()
+    await wait_for(lambda: alive_at_b[-1] == ("t/alive/a", False), timeout_s=20.0)
+    # Our own puts go out again.
+    seen_at_b: list[bytes] = []
+    b.subscribe("u/x", lambda k, p: seen_at_b.append(p), lossy=False)
+
+    async def a_publishing() -> None:
+        while True:
+            a.publish("u/x", b"from a")
+            await asyncio.sleep(0.02)
+
+    task = asyncio.create_task(a_publishing())
+    try:
+        await wait_for(lambda: b"from a" in seen_at_b, timeout_s=20.0)
+    finally:
+        task.cancel()
+
+
+async def test_reopen_after_close_does_nothing(sessions) -> None:
+    a = await sessions(listen=True)
+    await a.close()
+    await a.reopen()
+    assert a.reopened == 0
