@@ -72,6 +72,7 @@ __all__ = [
     "crlb",
     "fused_anchor",
     "fused_control_graph",
+    "heading_sources",
     "information_matrix",
     "solve",
     "team_measurements",
@@ -99,6 +100,12 @@ class RelativeMeasurement:
     """One measurement ``z = p_target - p_source`` (compass axes) and its covariance.
 
     ``offset`` may be left out (zeros) where only covariances matter (:func:`crlb`).
+
+    ``heading`` is the measurement's sensitivity to its source's compass error (metres per
+    standard deviation): the model is then ``z = p_t - p_s + heading * eta_s + e`` with one
+    unknown ``eta_s ~ N(0, 1)`` per source robot, shared by all of its measurements, and
+    ``covariance`` the covariance of ``e`` alone -- the part the source's other measurements do
+    not share (docs/fusion.md, "The compass"). ``None``: no shared heading error.
     """
 
     source: str
@@ -106,6 +113,7 @@ class RelativeMeasurement:
     covariance: FloatArray
     offset: FloatArray | None = None
     config: str = ""
+    heading: FloatArray | None = None
 
     @property
     def dims(self) -> int:
@@ -130,7 +138,13 @@ class Solution:
         The vertices of the component other than the anchor, in the row order of ``H``: vertex
         ``k`` occupies rows ``k*d .. k*d + d - 1``.
     joint
-        With ``solve(..., joint=True)``: the full covariance ``H^-1``, rows in :attr:`order`.
+        With ``solve(..., joint=True)``: the full covariance ``H^-1``, rows in :attr:`order`,
+        then one row per :attr:`headings` entry.
+    headings
+        The sources with a heading unknown (measurements with a ``heading``), in the row order
+        after the positions: source ``k`` is row ``len(order) * d + k``.
+    heading_errors
+        The estimate of each of those unknowns (in standard deviations of its prior).
     """
 
     anchor: str
@@ -139,6 +153,8 @@ class Solution:
     unreached: tuple[str, ...] = ()
     order: tuple[str, ...] = ()
     joint: FloatArray | None = None
+    headings: tuple[str, ...] = ()
+    heading_errors: dict[str, float] = field(default_factory=dict)
 
 
 def _check(measurements: Sequence[RelativeMeasurement]) -> int:
@@ -150,13 +166,17 @@ def _check(measurements: Sequence[RelativeMeasurement]) -> int:
     shapes_ok = dims > 0 and all(
         np.shape(m.covariance) == (dims, dims)
         and (m.offset is None or np.shape(m.offset) == (dims,))
+        and (m.heading is None or np.shape(m.heading) == (dims,))
         and m.source != m.target
         for m in measurements
     )
     if shapes_ok:
         covs = np.stack([np.asarray(m.covariance, dtype=np.float64) for m in measurements])
         offsets = [
-            np.asarray(m.offset, dtype=np.float64) for m in measurements if m.offset is not None
+            np.asarray(v, dtype=np.float64)
+            for m in measurements
+            for v in (m.offset, m.heading)
+            if v is not None
         ]
         finite = bool(np.all(np.isfinite(covs))) and all(np.all(np.isfinite(o)) for o in offsets)
         scale = np.max(np.abs(covs), axis=(1, 2))
@@ -182,6 +202,10 @@ def _check(measurements: Sequence[RelativeMeasurement]) -> int:
             np.shape(m.offset) != (dims,) or not np.all(np.isfinite(m.offset))
         ):
             raise ValueError(f"{where}: offset must be {dims} finite numbers")
+        if m.heading is not None and (
+            np.shape(m.heading) != (dims,) or not np.all(np.isfinite(m.heading))
+        ):
+            raise ValueError(f"{where}: heading must be {dims} finite numbers")
         if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, rtol=1e-9, atol=0.0):
             raise ValueError(f"{where}: covariance not finite and symmetric")
         try:
@@ -229,6 +253,24 @@ def _weights(measurements: Sequence[RelativeMeasurement]) -> FloatArray:
     return np.asarray(0.5 * (weights + np.swapaxes(weights, 1, 2)), dtype=np.float64)
 
 
+def heading_sources(
+    measurements: Iterable[RelativeMeasurement], within: Iterable[str] | None = None
+) -> tuple[str, ...]:
+    """The sources with a heading unknown, in natural order (only those in ``within``).
+
+    A source has one when some measurement of it has a nonzero ``heading``.
+    """
+    allowed = None if within is None else set(within)
+    found = {
+        m.source
+        for m in measurements
+        if m.heading is not None
+        and np.any(np.asarray(m.heading) != 0.0)
+        and (allowed is None or m.source in allowed)
+    }
+    return tuple(natural_sorted(found))
+
+
 def _assemble(
     measurements: Sequence[RelativeMeasurement],
     index: Mapping[str, int],
@@ -236,14 +278,21 @@ def _assemble(
     weights: FloatArray,
     *,
     dense: bool = False,
+    headings: Sequence[str] = (),
 ) -> tuple[scipy.sparse.csr_matrix | FloatArray, FloatArray]:
-    """``H`` (sparse, or a dense array) and ``b`` over ``index``'s vertices (not the anchor)."""
+    """``H`` (sparse, or a dense array) and ``b`` over ``index``'s vertices (not the anchor).
+
+    With ``headings``, one more unknown per source named there (rows after the positions, in
+    that order) with the prior information 1: the augmented system of the compass model
+    (:class:`RelativeMeasurement`).
+    """
     n = len(index)
-    rows: list[IntArray] = []
-    cols: list[IntArray] = []
-    data: list[FloatArray] = []
-    b = np.zeros(n * dims)
-    grid_r, grid_c = np.meshgrid(np.arange(dims), np.arange(dims), indexing="ij")
+    size = n * dims + len(headings)
+    # Each measurement is z = B_m x + e with B_m = [-I (source), +I (target), a_m (heading of
+    # the source)]: its local block B^T W B and B^T W z, scattered to the global rows. Rows of
+    # the anchor and of sources without a heading unknown are -1 (left out).
+    count = len(measurements)
+    eye = np.eye(dims)
     s_idx = np.array([index.get(m.source, -1) for m in measurements], dtype=np.intp)
     t_idx = np.array([index.get(m.target, -1) for m in measurements], dtype=np.intp)
     offsets = np.stack(
@@ -252,35 +301,41 @@ def _assemble(
             for m in measurements
         ]
     )
-    wz = np.einsum("mij,mj->mi", weights, offsets)
-    # Per measurement, the blocks +W at (s, s) and (t, t), -W at (s, t) and (t, s); rows and
-    # columns of the anchor (index -1) are left out.
-    for a_idx, b_idx, sign in ((s_idx, s_idx, 1.0), (t_idx, t_idx, 1.0), (s_idx, t_idx, -1.0)):
-        keep = (a_idx >= 0) & (b_idx >= 0)
-        if not np.any(keep):
-            continue
-        row = (a_idx[keep][:, None, None] * dims + grid_r[None]).ravel()
-        col = (b_idx[keep][:, None, None] * dims + grid_c[None]).ravel()
-        block = (sign * weights[keep]).ravel()
-        rows.append(row)
-        cols.append(col)
-        data.append(block)
-        if sign < 0:  # the transposed block (t, s)
-            rows.append(col)
-            cols.append(row)
-            data.append(block)
-    for idx, sign in ((s_idx, -1.0), (t_idx, 1.0)):
-        keep = idx >= 0
-        at = (idx[keep][:, None] * dims + np.arange(dims)[None]).ravel()
-        np.add.at(b, at, sign * wz[keep].ravel())
-    size = n * dims
-    if not rows:
-        return scipy.sparse.csr_matrix((size, size)), b
-    all_rows, all_cols, all_data = np.concatenate(rows), np.concatenate(cols), np.concatenate(data)
+    local = 2 * dims + (1 if headings else 0)
+    design = np.zeros((count, dims, local))
+    design[:, :, :dims] = -eye
+    design[:, :, dims : 2 * dims] = eye
+    span = np.arange(dims)
+    rows_of = np.full((count, local), -1, dtype=np.intp)
+    rows_of[:, :dims] = np.where(s_idx[:, None] >= 0, s_idx[:, None] * dims + span, -1)
+    rows_of[:, dims : 2 * dims] = np.where(t_idx[:, None] >= 0, t_idx[:, None] * dims + span, -1)
+    if headings:
+        h_index = {v: k for k, v in enumerate(headings)}
+        for k, m in enumerate(measurements):
+            h = h_index.get(m.source)
+            if h is not None and m.heading is not None:
+                design[k, :, 2 * dims] = np.asarray(m.heading, dtype=np.float64)
+                rows_of[k, 2 * dims] = n * dims + h
+    wb = np.einsum("mij,mjk->mik", weights, design)  # W B
+    blocks = np.einsum("mik,mil->mkl", design, wb)  # B^T W B
+    rhs = np.einsum("mik,mi->mk", wb, offsets)  # B^T W z
+    valid = rows_of >= 0
+    b = np.asarray(
+        np.bincount(rows_of[valid], weights=rhs[valid], minlength=size), dtype=np.float64
+    )
+    keep = valid[:, :, None] & valid[:, None, :]
+    flat_rows = np.broadcast_to(rows_of[:, :, None], blocks.shape)[keep]
+    flat_cols = np.broadcast_to(rows_of[:, None, :], blocks.shape)[keep]
+    data = blocks[keep]
+    prior = n * dims + np.arange(len(headings), dtype=np.intp)
+    all_rows = np.concatenate([flat_rows, prior])
+    all_cols = np.concatenate([flat_cols, prior])
+    all_data = np.concatenate([data, np.ones(len(headings))])
     if dense:  # small systems: skip the sparse machinery
-        full = np.zeros((size, size))
-        np.add.at(full, (all_rows, all_cols), all_data)
-        return full, b
+        full = np.bincount(all_rows * size + all_cols, weights=all_data, minlength=size * size)
+        return np.asarray(full.reshape(size, size), dtype=np.float64), b
+    if all_rows.size == 0:
+        return scipy.sparse.csr_matrix((size, size)), b
     matrix = scipy.sparse.coo_matrix((all_data, (all_rows, all_cols)), shape=(size, size)).tocsr()
     matrix.sum_duplicates()
     return matrix, b
@@ -291,10 +346,12 @@ def information_matrix(
 ) -> tuple[scipy.sparse.csr_matrix, FloatArray, tuple[str, ...]]:
     """``H``, ``b`` and the vertex order of the anchor's component (the anchor left out).
 
-    Vertex ``k`` of the order occupies rows ``k*d .. k*d + d - 1``.
+    Vertex ``k`` of the order occupies rows ``k*d .. k*d + d - 1``; with heading unknowns
+    (:class:`RelativeMeasurement`), their rows follow (:func:`heading_sources` of the
+    component, in that order).
     """
     measurements = list(measurements)
-    matrix, b, order = _information(measurements, anchor, _check(measurements))
+    matrix, b, order, _ = _information(measurements, anchor, _check(measurements))
     assert isinstance(matrix, scipy.sparse.csr_matrix)
     return matrix, b, order
 
@@ -306,20 +363,24 @@ def _information(
     *,
     component: Sequence[str] | None = None,
     dense_limit: int = -1,
-) -> tuple[scipy.sparse.csr_matrix | FloatArray, FloatArray, tuple[str, ...]]:
-    """:func:`information_matrix` without the checks; dense up to ``dense_limit`` unknowns."""
+) -> tuple[scipy.sparse.csr_matrix | FloatArray, FloatArray, tuple[str, ...], tuple[str, ...]]:
+    """:func:`information_matrix` without the checks; dense up to ``dense_limit`` unknowns.
+
+    Also returns the heading unknowns' sources (rows after the positions).
+    """
     if not measurements:
-        return scipy.sparse.csr_matrix((0, 0)), np.zeros(0), ()
+        return scipy.sparse.csr_matrix((0, 0)), np.zeros(0), (), ()
     if component is None:
         component = next((c for c in components(measurements) if anchor in c), [anchor])
     order = tuple(v for v in component if v != anchor)
     index = {v: k for k, v in enumerate(order)}
     inside = [m for m in measurements if m.source in index or m.target in index]
     if not inside:
-        return scipy.sparse.csr_matrix((0, 0)), np.zeros(0), ()
-    dense = len(order) * dims <= dense_limit
-    matrix, b = _assemble(inside, index, dims, _weights(inside), dense=dense)
-    return matrix, b, order
+        return scipy.sparse.csr_matrix((0, 0)), np.zeros(0), (), ()
+    headings = heading_sources(inside)
+    dense = len(order) * dims + len(headings) <= dense_limit
+    matrix, b = _assemble(inside, index, dims, _weights(inside), dense=dense, headings=headings)
+    return matrix, b, order, headings
 
 
 def solve(
@@ -334,6 +395,11 @@ def solve(
 ) -> Solution:
     """The WLS positions (and marginal covariances) of the anchor's component.
 
+    With heading sensitivities on the measurements (:class:`RelativeMeasurement`), the system
+    is augmented with one heading unknown per source and its prior; the positions and their
+    covariances are then the position part of the augmented solution -- the marginal, i.e. the
+    heading errors integrated out, not fixed.
+
     ``joint`` also keeps the full covariance (dense; it forces the dense factorisation).
     Raises ``ValueError`` on a malformed measurement (see :class:`RelativeMeasurement`), unless
     ``check=False`` says the caller has validated them (same dimension, finite, positive
@@ -344,7 +410,7 @@ def solve(
     given = measurements[0].dims if measurements else 1
     dims = (_check(measurements) or 1) if check else given
     limit = 2**62 if joint else dense_limit
-    matrix, b, order = _information(
+    matrix, b, order, headings = _information(
         measurements, anchor, dims, component=component, dense_limit=limit
     )
     everyone = {v for m in measurements for v in (m.source, m.target)} | {anchor}
@@ -353,7 +419,7 @@ def solve(
     covs: dict[str, FloatArray] = {anchor: np.zeros((dims, dims))} if covariances else {}
     if not order:
         return Solution(anchor, positions, covs, unreached)
-    size = len(order) * dims
+    size = len(order) * dims + len(headings)
     if not scipy.sparse.issparse(matrix):
         factor = scipy.linalg.cho_factor(matrix, lower=True, check_finite=False)
         x = scipy.linalg.cho_solve(factor, b, check_finite=False)
@@ -382,7 +448,8 @@ def solve(
     full = None
     if joint and inverse is not None:
         full = np.asarray(0.5 * (inverse + inverse.T), dtype=np.float64)
-    return Solution(anchor, positions, covs, unreached, order, full)
+    errors = {v: float(x[len(order) * dims + k]) for k, v in enumerate(headings)}
+    return Solution(anchor, positions, covs, unreached, order, full, headings, errors)
 
 
 def crlb(
@@ -467,7 +534,10 @@ def tree_covariances(
         above = chain(link[0], seen | {robot})
         if above is None:
             return None
-        out[robot] = above + np.asarray(m.covariance, dtype=np.float64)
+        marginal = np.asarray(m.covariance, dtype=np.float64)
+        if m.heading is not None:  # the chain's hop with its compass error (not shared by it)
+            marginal = marginal + np.outer(m.heading, m.heading)
+        out[robot] = above + marginal
         return out[robot]
 
     for robot in parents:
@@ -513,18 +583,21 @@ def _component_traces(
 
     Grounded at the first member: with ``S = H_g^-1`` (zero rows for the ground),
     ``cov(p_i - p_v) = S_ii + S_vv - S_iv - S_vi`` -- the same for every grounding, since
-    relative positions do not depend on which vertex is fixed.
+    relative positions do not depend on which vertex is fixed. Heading unknowns (the compass
+    model) are integrated out: only the position block of the augmented inverse is used, and
+    the heading errors are not a gauge, so the grounding still does not matter.
     """
     n = len(members)
     if n == 1:
         return np.zeros((1, 1))
     index = {v: k for k, v in enumerate(members[1:])}
     inside = [m for m in measurements if m.source in index or m.target in index]
-    matrix, _ = _assemble(inside, index, dims, _weights(inside), dense=True)
+    headings = heading_sources(inside)
+    matrix, _ = _assemble(inside, index, dims, _weights(inside), dense=True, headings=headings)
     size = (n - 1) * dims
     factor = scipy.linalg.cho_factor(matrix, lower=True, check_finite=False)
-    inverse = scipy.linalg.cho_solve(factor, np.eye(size), check_finite=False)
-    blocks = inverse.reshape(n - 1, dims, n - 1, dims)
+    inverse = scipy.linalg.cho_solve(factor, np.eye(size + len(headings)), check_finite=False)
+    blocks = inverse[:size, :size].reshape(n - 1, dims, n - 1, dims)
     cross = np.zeros((n, n))
     cross[1:, 1:] = np.einsum("ikjk->ij", blocks)
     own = np.diag(cross).copy()
