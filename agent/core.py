@@ -757,7 +757,9 @@ class AgentCore:
         graph = self.graph
         frame = graph.frame_of(self.robot_id) if graph is not None else None
         anchor = frame.anchor if frame is not None else None
-        result = self.fusion.step(self.own_measurements(), anchor, now)
+        result = self.fusion.step(
+            self.own_measurements(), anchor, now, heading_std_rad=self.yaw_std_rad
+        )
         self.fusion_result = result
         self._fusion_epoch = graph.epoch if graph is not None else None
         self._fusion_time = now

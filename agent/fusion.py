@@ -69,6 +69,8 @@ unbiased offsets.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
@@ -78,6 +80,7 @@ import numpy as np
 import numpy.typing as npt
 import scipy.special
 
+from agent.tracking import DEFAULT_ACCEL_STD
 from coordinator.crlb import RelativeMeasurement, Solution, components, solve
 from coordinator.sensors import SensorModel
 from protocol.ids import natural_key
@@ -92,8 +95,10 @@ __all__ = [
     "Measurement",
     "MeasurementSet",
     "correct_detection",
+    "heading_terms",
     "leave_one_out_statistics",
     "remove_range_bias",
+    "track_response",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -258,6 +263,15 @@ class FusionConfig:
         Most vertices solved in one round. Beyond, only robots that publish sets, our own
         targets and the anchor are kept (a peer naming many made-up targets cannot grow the
         system); if that is still too many, there is no fused estimate this round.
+    model_heading
+        Model each robot's compass error as one unknown shared by all of its measurements
+        (:func:`heading_terms`; docs/fusion.md, "The compass"), with the compass standard
+        deviation :meth:`FusionNode.step` is given. ``False``: every measurement independent
+        (the estimator before; its bound is not the bound of the simulator's compass).
+    detection_rate_hz, track_accel_std
+        The rate of the detections the tracks filter and the tracks' acceleration noise
+        (:class:`agent.tracking.NeighbourTrack`): what :func:`heading_terms` needs to tell the
+        share of a track's covariance that its robot's compass caused.
     """
 
     gate_probability: float | None = 0.9999
@@ -267,6 +281,9 @@ class FusionConfig:
     max_robots: int = 128
     max_measurements: int = 8192
     max_vertices: int = 512
+    model_heading: bool = True
+    detection_rate_hz: float = 10.0
+    track_accel_std: float = DEFAULT_ACCEL_STD
 
     def __post_init__(self) -> None:
         if self.gate_probability is not None and not 0.0 < self.gate_probability < 1.0:
@@ -276,6 +293,105 @@ class FusionConfig:
         counts = (self.max_rejections, self.max_robots, self.max_measurements, self.max_vertices)
         if min(counts) < 0 or self.message_timeout_s <= 0:
             raise ValueError("the max_* settings must be >= 0 and message_timeout_s > 0")
+        if not (self.detection_rate_hz > 0 and self.track_accel_std > 0):
+            raise ValueError("detection_rate_hz and track_accel_std must be > 0")
+
+
+# -- the compass: one heading error per robot -------------------------------------------------
+
+
+@functools.lru_cache(maxsize=8)
+def track_response(
+    rate_hz: float, accel_std: float, *, points: int = 561, steps: int = 1500
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A track's steady state along one axis, as a function of its detections' variance.
+
+    Returns ``(log R, log P, n)`` on a grid of ``R`` from 1e-12 to 1e2 m^2: for detections of
+    variance ``R`` at ``rate_hz``, the steady-state position variance ``P(R)`` of
+    :class:`agent.tracking.NeighbourTrack`'s constant-velocity filter (after an update), and
+    ``n(R)``, the share of a unit-variance detection noise in it (``sum_k g_k^2`` over the
+    filter's impulse response ``g``): a detection noise of variance ``v`` through this filter
+    leaves ``n(R) v`` in the track. ``P`` increases with ``R`` (so it can be inverted), ``n``
+    decreases (the noisier the detections, the more the track averages them).
+    """
+    dt = 1.0 / rate_hz
+    q = accel_std**2
+    log_r = np.linspace(math.log(1e-12), math.log(1e2), points)
+    r = np.exp(log_r)
+    # The 2 x 2 recursions written out per element, all grid points at once: the covariance
+    # (a, b; b, c) and the unit noise's response (ua, ub; ub, uc).
+    a, b, c = r.copy(), np.zeros(points), np.ones(points)
+    ua, ub, uc = np.ones(points), np.zeros(points), np.zeros(points)
+    q11, q12, q22 = q * dt**3 / 3, q * dt**2 / 2, q * dt
+    for _ in range(steps):
+        # predict: F P F^T + Q, F = (1, dt; 0, 1)
+        a, b, c = a + 2 * dt * b + dt * dt * c + q11, b + dt * c + q12, c + q22
+        k1, k2 = a / (a + r), b / (a + r)
+        # Joseph update with A = I - K H: A P A^T + K R K^T
+        a, b, c = (
+            (1 - k1) ** 2 * a + k1 * k1 * r,
+            (1 - k1) * (b - k2 * a) + k1 * k2 * r,
+            c - 2 * k2 * b + k2 * k2 * a + k2 * k2 * r,
+        )
+        ua, ub, uc = ua + 2 * dt * ub + dt * dt * uc, ub + dt * uc, uc
+        ua, ub, uc = (
+            (1 - k1) ** 2 * ua + k1 * k1,
+            (1 - k1) * (ub - k2 * ua) + k1 * k2,
+            uc - 2 * k2 * ub + k2 * k2 * ua + k2 * k2,
+        )
+    return log_r, np.log(a), ua
+
+
+def heading_terms(
+    offsets: FloatArray,
+    covariances: FloatArray,
+    heading_std_rad: float,
+    *,
+    rate_hz: float = 10.0,
+    accel_std: float = DEFAULT_ACCEL_STD,
+    max_share: float = 0.99,
+) -> tuple[FloatArray, FloatArray]:
+    """Split tracks' covariances into their own noise and their robot's compass error.
+
+    A robot's compass error ``eps`` (per frame, standard deviation ``heading_std_rad``) turns
+    every one of its detections of that frame by the same angle, i.e. adds ``J eps`` with
+    ``J = [-y, x, 0]`` the measured offset turned by 90 degrees (``agent.tracking.rotate_to_north``
+    adds ``J J^T sigma^2`` to each detection's covariance for it). Along the lateral direction
+    ``u = J / |J|`` the track is a scalar filter of detections of variance ``R`` (its steady state
+    :func:`track_response`), so of the track's lateral variance ``P(R)`` the compass caused
+    ``h = n(R) sigma^2 |J|^2``, where ``R`` is found from the track's own ``u^T P u``. The model
+    of the measurement is then ``z = p_t - p_s + sqrt(h) u eta_s + e`` with one unit unknown
+    ``eta_s`` per robot (:class:`coordinator.crlb.RelativeMeasurement`) and
+    ``cov(e) = P - h u u^T``; ``h`` is capped below ``max_share`` of what keeps ``cov(e)``
+    positive definite.
+
+    ``offsets`` is ``(M, d)``, ``covariances`` ``(M, d, d)`` (compass frame, the tracks'). Returns
+    the noise covariances ``(M, d, d)`` and the heading vectors ``(M, d)`` (zeros in 1D, for a
+    zero offset or without compass noise). Every robot computes the same from the same set.
+    """
+    offsets = np.asarray(offsets, dtype=np.float64)
+    covariances = np.asarray(covariances, dtype=np.float64)
+    count, dims = offsets.shape
+    headings = np.zeros((count, dims))
+    if dims == 1 or heading_std_rad <= 0 or count == 0:
+        return covariances.copy(), headings
+    jac = np.zeros((count, dims))
+    jac[:, 0], jac[:, 1] = -offsets[:, 1], offsets[:, 0]
+    rho = np.linalg.norm(jac, axis=1)
+    live = rho > 1e-9
+    u = np.where(live[:, None], jac / np.where(live, rho, 1.0)[:, None], 0.0)
+    lateral = np.einsum("mi,mij,mj->m", u, covariances, u)
+    log_r, log_p, noise = track_response(float(rate_hz), float(accel_std))
+    log_lateral = np.log(np.maximum(lateral, 1e-300))
+    r_lat = np.exp(np.interp(log_lateral, log_p, log_r))
+    share = np.interp(log_lateral, log_p, noise)
+    h = share * np.minimum((heading_std_rad * rho) ** 2, r_lat)
+    # cov(e) = P - h u u^T stays positive definite while h < 1 / (u^T P^-1 u).
+    precision = np.einsum("mi,mi->m", u, np.linalg.solve(covariances, u[:, :, None])[:, :, 0])
+    h = np.where(live, np.minimum(h, max_share / np.maximum(precision, 1e-300)), 0.0)
+    noise_cov = covariances - h[:, None, None] * u[:, :, None] * u[:, None, :]
+    headings = np.sqrt(h)[:, None] * u
+    return np.asarray(noise_cov, dtype=np.float64), np.asarray(headings, dtype=np.float64)
 
 
 def _validated(
@@ -390,11 +506,21 @@ class FusionNode:
         return tuple(self._sets)
 
     # -- one round --------------------------------------------------------------------------
-    def step(self, own: Iterable[Measurement], anchor: str | None, now: float) -> FusionResult:
+    def step(
+        self,
+        own: Iterable[Measurement],
+        anchor: str | None,
+        now: float,
+        *,
+        heading_std_rad: float = 0.0,
+    ) -> FusionResult:
         """One round: our estimate in ``anchor``'s frame from everything held, and what to send.
 
         Never raises on what peers sent. ``anchor`` is our frame's anchor in the control graph
-        (``None``: no frame yet).
+        (``None``: no frame yet). ``heading_std_rad`` is the compass's standard deviation per
+        detection (our own compass's, taken for every robot of the team: sets do not carry
+        it); with ``config.model_heading`` each robot's compass error is one unknown of the
+        solve (:func:`heading_terms`), 0 models none.
         """
         timeout = self.config.message_timeout_s
         for robot in [r for r, (_, at) in self._sets.items() if not 0 <= now - at <= timeout]:
@@ -420,6 +546,8 @@ class FusionNode:
         self._seq += 1
         publish = MeasurementSet(self.robot_id, now, self._seq, tuple(published))
         dims = self.dims
+        if self.config.model_heading and heading_std_rad > 0 and dims > 1 and everything:
+            everything = self._with_headings(everything, heading_std_rad)
         if anchor is None:
             return FusionResult(False, None, None, None, "no frame yet", publish, dropped=dropped)
         result: FusionResult | None = None
@@ -451,6 +579,24 @@ class FusionNode:
             positions={anchor: zero},
             dropped=dropped,
         )
+
+    def _with_headings(
+        self, measurements: list[RelativeMeasurement], heading_std_rad: float
+    ) -> list[RelativeMeasurement]:
+        """The measurements with their share of their robot's compass error (the model)."""
+        offsets = np.stack([np.asarray(m.offset) for m in measurements])
+        covs = np.stack([m.covariance for m in measurements])
+        noise, headings = heading_terms(
+            offsets,
+            covs,
+            heading_std_rad,
+            rate_hz=self.config.detection_rate_hz,
+            accel_std=self.config.track_accel_std,
+        )
+        return [
+            dataclasses.replace(m, covariance=noise[k], heading=headings[k])
+            for k, m in enumerate(measurements)
+        ]
 
     def _solve(
         self,
@@ -551,7 +697,9 @@ def leave_one_out_statistics(
     measurement ``m`` with residual ``r = z - (p_t - p_s)`` and ``P`` the covariance of the
     fitted ``p_t - p_s``, the innovation of ``z`` against the solution *without* ``m`` has the
     statistic ``r^T (R - P)^-1 r`` (docs/fusion.md derives it), chi-square with ``d`` degrees of
-    freedom when ``m`` is right. Only the directions whose redundancy -- the eigenvalues of
+    freedom when ``m`` is right. With heading unknowns (the compass model) the fitted value is
+    ``p_t - p_s + a eta_s`` and ``P`` its covariance, heading included; ``R`` is the noise of
+    ``m`` alone. Only the directions whose redundancy -- the eigenvalues of
     ``I - L^-1 P L^-T``, ``R = L L^T``, in ``[0, 1]`` -- reaches ``min_redundancy`` count; a
     bridge has none (``dof = 0``, statistic 0).
     """
@@ -561,23 +709,39 @@ def leave_one_out_statistics(
     dims = measurements[0].dims if measurements else 1
     order = solution.order
     n = len(order)
+    size = joint.shape[0]
     index = {v: k for k, v in enumerate(order)}
-    # The anchor (and anything outside the component) is a zero block at index n.
-    padded = np.zeros(((n + 1) * dims, (n + 1) * dims))
-    padded[: n * dims, : n * dims] = joint
-    blocks = padded.reshape(n + 1, dims, n + 1, dims)
-    s = np.array([index.get(m.source, n) for m in measurements], dtype=np.intp)
-    t = np.array([index.get(m.target, n) for m in measurements], dtype=np.intp)
-    fitted = blocks[t, :, t, :] + blocks[s, :, s, :] - blocks[t, :, s, :] - blocks[s, :, t, :]
+    h_index = {v: n * dims + k for k, v in enumerate(solution.headings)}
+    # Each measurement predicts B x with B = [-I (source), +I (target), a (source's heading)];
+    # the anchor, anything outside the component and a missing heading are row `size` of a
+    # zero-padded covariance.
+    padded = np.zeros((size + 1, size + 1))
+    padded[:size, :size] = joint
+    span = np.arange(dims)
+    count = len(measurements)
+    s = np.array([index.get(m.source, -1) for m in measurements], dtype=np.intp)
+    t = np.array([index.get(m.target, -1) for m in measurements], dtype=np.intp)
+    local = 2 * dims + 1
+    rows = np.full((count, local), size, dtype=np.intp)
+    rows[:, :dims] = np.where(s[:, None] >= 0, s[:, None] * dims + span, size)
+    rows[:, dims : 2 * dims] = np.where(t[:, None] >= 0, t[:, None] * dims + span, size)
+    design = np.zeros((count, dims, local))
+    design[:, :, :dims] = -np.eye(dims)
+    design[:, :, dims : 2 * dims] = np.eye(dims)
     zero = np.zeros(dims)
     positions = solution.positions
-    residual = np.stack(
-        [
-            np.asarray(m.offset if m.offset is not None else zero)
-            - (positions.get(m.target, zero) - positions.get(m.source, zero))
-            for m in measurements
-        ]
-    )
+    errors = solution.heading_errors
+    residual = np.empty((count, dims))
+    for k, m in enumerate(measurements):
+        predicted = positions.get(m.target, zero) - positions.get(m.source, zero)
+        h = h_index.get(m.source)
+        if h is not None and m.heading is not None:
+            rows[k, 2 * dims] = h
+            design[k, :, 2 * dims] = m.heading
+            predicted = predicted + m.heading * errors[m.source]
+        residual[k] = np.asarray(m.offset if m.offset is not None else zero) - predicted
+    sub = padded[rows[:, :, None], rows[:, None, :]]
+    fitted = np.einsum("mik,mkl,mjl->mij", design, sub, design)
     chol = np.linalg.cholesky(np.stack([m.covariance for m in measurements]))
     inv_chol = np.linalg.inv(chol)
     scaled = np.einsum("mij,mjk,mlk->mil", inv_chol, fitted, inv_chol)

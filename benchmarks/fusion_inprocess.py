@@ -1,11 +1,17 @@
 """Tree against fused against the bound with the agent cores in one process (docs/fusion.md).
 
-    .venv/bin/python benchmarks/fusion_inprocess.py random20 13
+    .venv/bin/python benchmarks/fusion_inprocess.py random20 13 [tree,independent,fused]
 
 The agents' sans-IO cores (``AgentCore``, ``--correct-bias``) fed by the simulated world in
 synchronous rounds, exchanging what they publish between rounds (``CoreTeam`` of
 ``tests/unit/test_fusion_agent.py``): no transport, no processes, so the machine's load does not
 enter the errors. Seeds 1 and 2, 20 rounds of warm-up, then 60 rounds sampled every third.
+
+``fused`` models each robot's compass error (``FusionConfig.model_heading``), ``independent``
+is the fused estimator without it (every track independent, as before). The errors are set
+against both bounds of ``sim_harness.bounds.scenario_bound``: the bound of the simulator's
+compass model (``robots``) and the bound as if every track were independent
+(``robots_independent``).
 """
 
 from __future__ import annotations
@@ -23,18 +29,25 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "unit")]
 
 import test_fusion_agent  # type: ignore[import-not-found]  # noqa: E402
 
+from agent.fusion import FusionConfig  # noqa: E402
 from sim_harness.bounds import scenario_bound  # noqa: E402
 
+SETTINGS: dict[str, dict[str, Any]] = {
+    "tree": {"estimator": "tree"},
+    "independent": {"estimator": "fused", "fusion": FusionConfig(model_heading=False)},
+    "fused": {"estimator": "fused", "fusion": FusionConfig(model_heading=True)},
+}
 
-def main(scenario: str, anchor: str) -> None:
+
+def main(scenario: str, anchor: str, which: str = "tree,independent,fused") -> None:
     errors: dict[str, dict[str, list[float]]] = {}
     team: Any = None
-    for estimator in ("tree", "fused"):
+    for name in which.split(","):
         start, fused, total = time.process_time(), 0, 0
         samples: dict[str, list[float]] = {}
         for seed in (1, 2):
             team = test_fusion_agent.CoreTeam(
-                scenario, anchor, seed=seed, estimator=estimator, correct_bias=True
+                scenario, anchor, seed=seed, correct_bias=True, **SETTINGS[name]
             )
             team.run(20)
             for _ in range(20):
@@ -45,18 +58,20 @@ def main(scenario: str, anchor: str) -> None:
                     fused += team.poses[robot].estimator == "fused"
         rounds = 2 * 80 * len(team.cores)
         cpu_ms = 1000 * (time.process_time() - start) / rounds
-        print(f"{estimator}: fused in {fused}/{total} samples, {cpu_ms:.1f} ms CPU per agent round")
-        errors[estimator] = samples
+        print(f"{name}: fused in {fused}/{total} samples, {cpu_ms:.1f} ms CPU per agent round")
+        errors[name] = samples
     assert team is not None
-    bound = scenario_bound(team.scenario, anchor)["robots"]
-    for estimator, samples in errors.items():
-        ratios = [math.sqrt(np.mean(np.square(v))) / bound[r] for r, v in samples.items()]
+    bounds = scenario_bound(team.scenario, anchor)
+    for name, samples in errors.items():
         mean = 1000 * np.mean([np.mean(v) for v in samples.values()])
-        print(
-            f"{estimator}: {len(samples)} robots, mean error {mean:.1f} mm, RMS / CRLB mean "
-            f"{np.mean(ratios):.2f}, max {np.max(ratios):.2f}"
-        )
+        line = f"{name}: {len(samples)} robots, mean error {mean:.1f} mm"
+        for label, key in (("compass modelled", "robots"), ("independent", "robots_independent")):
+            bound = bounds[key]
+            ratios = [math.sqrt(np.mean(np.square(v))) / bound[r] for r, v in samples.items()]
+            line += f"; RMS / CRLB ({label}) mean {np.mean(ratios):.2f}, max {np.max(ratios):.2f}"
+        print(line)
 
 
 if __name__ == "__main__":
-    main(*(sys.argv[1:3] if len(sys.argv) >= 3 else ("random20", "13")))
+    args = sys.argv[1:4] if len(sys.argv) >= 3 else ["random20", "13"]
+    main(*args)

@@ -26,7 +26,7 @@ from coordinator.crlb import RelativeMeasurement, crlb, fused_anchor
 from sim_harness.scenarios import Scenario
 from sim_harness.world import World, body_offset
 
-__all__ = ["scenario_bound", "steady_track_covariances"]
+__all__ = ["scenario_bound", "steady_track_covariances", "steady_track_split"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -46,6 +46,26 @@ def steady_track_covariances(
     track; the answer has the same shape. The recursion is :class:`agent.tracking.NeighbourTrack`'s
     (checked against it in ``tests/unit/test_fusion_agent.py``).
     """
+    return steady_track_split(
+        detection_covariances, None, rate_hz, accel_std=accel_std, seconds=seconds
+    )[0]
+
+
+def steady_track_split(
+    detection_covariances: FloatArray,
+    shared: FloatArray | None,
+    rate_hz: float,
+    *,
+    accel_std: float = DEFAULT_ACCEL_STD,
+    seconds: float = 30.0,
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`steady_track_covariances`, and the part of it a share of the detection noise causes.
+
+    ``shared`` (``(n, d, d)``, ``None``: zeros) is the part of each detection covariance that is
+    the robot's compass error, ``J J^T sigma^2``: the same recursion, with the filter's own gains
+    and that noise alone as input (no process noise), gives the part of the track's covariance
+    it causes -- exactly, since the filter is linear.
+    """
     r = np.asarray(detection_covariances, dtype=np.float64)
     n, d, _ = r.shape
     dt = 1.0 / rate_hz
@@ -57,15 +77,32 @@ def steady_track_covariances(
     p = np.zeros((n, 2 * d, 2 * d))
     p[:, :d, :d] = r
     p[:, d:, d:] = eye * _INITIAL_VELOCITY_VAR
+    c = np.zeros((n, d, d)) if shared is None else np.asarray(shared, dtype=np.float64)
+    part = np.zeros((n, 2 * d, 2 * d))
+    part[:, :d, :d] = c
     identity = np.eye(2 * d)
     for _ in range(max(1, round(seconds * rate_hz))):
         p = f @ p @ f.T + qm
+        part = f @ part @ f.T
         s = h @ p @ h.T + r
         k = p @ h.T @ np.linalg.inv(s)
         a = identity - k @ h
         p = a @ p @ np.swapaxes(a, 1, 2) + k @ r @ np.swapaxes(k, 1, 2)  # Joseph form
+        part = a @ part @ np.swapaxes(a, 1, 2) + k @ c @ np.swapaxes(k, 1, 2)
     block = p[:, :d, :d]
-    return np.asarray(0.5 * (block + np.swapaxes(block, 1, 2)), dtype=np.float64)
+    shared_block = part[:, :d, :d]
+    return (
+        np.asarray(0.5 * (block + np.swapaxes(block, 1, 2)), dtype=np.float64),
+        np.asarray(0.5 * (shared_block + np.swapaxes(shared_block, 1, 2)), dtype=np.float64),
+    )
+
+
+def _rank_one(shared: FloatArray, jacobians: FloatArray) -> FloatArray:
+    """Per track, the vector ``a`` with ``a a^T`` the (rank-one) shared covariance, along ``J``."""
+    values, vectors = np.linalg.eigh(shared)
+    top = vectors[:, :, -1] * np.sqrt(np.maximum(values[:, -1], 0.0))[:, None]
+    sign = np.where(np.einsum("mi,mi->m", top, jacobians) < 0, -1.0, 1.0)
+    return np.asarray(top * sign[:, None], dtype=np.float64)
 
 
 def scenario_bound(
@@ -86,6 +123,7 @@ def scenario_bound(
     keys: list[tuple[str, str, str]] = []
     offsets: list[FloatArray] = []
     covariances: list[FloatArray] = []
+    compass: list[FloatArray] = []
     for robot in world.robots:
         me = world.poses[robot]
         for detection in world.detections(robot, 0.0).detections:
@@ -96,14 +134,39 @@ def scenario_bound(
             keys.append((robot, detection.target, detection.config))
             offsets.append(offset)
             covariances.append(covariance)
+            # What rotate_to_north added for the compass: J J^T sigma^2, J the offset turned
+            # by 90 degrees -- one error per robot and frame, shared by all of its detections.
+            jacobian = np.zeros(world.dims)
+            if world.dims > 1:
+                jacobian[:2] = [-offset[1], offset[0]]
+            compass.append(np.outer(jacobian, jacobian) * world.compass_std_rad**2)
     if not keys:
-        return {"anchor": anchor, "robots": {}}
-    steady = steady_track_covariances(np.stack(covariances), rate_hz, accel_std=accel_std)
+        return {"anchor": anchor, "robots": {}, "robots_independent": {}}
+    steady, shared = steady_track_split(
+        np.stack(covariances), np.stack(compass), rate_hz, accel_std=accel_std
+    )
+    jacobians = np.zeros((len(keys), world.dims))
+    if world.dims > 1:
+        jacobians[:, 0] = -np.stack(offsets)[:, 1]
+        jacobians[:, 1] = np.stack(offsets)[:, 0]
+    headings = _rank_one(shared, jacobians)
     measurements = [
+        RelativeMeasurement(
+            source,
+            target,
+            steady[k] - np.outer(headings[k], headings[k]),
+            offsets[k],
+            config,
+            headings[k],
+        )
+        for k, (source, target, config) in enumerate(keys)
+    ]
+    independent = [
         RelativeMeasurement(source, target, steady[k], offsets[k], config)
         for k, (source, target, config) in enumerate(keys)
     ]
     bound = crlb(measurements, anchor, robots=world.robots)
+    before = crlb(independent, anchor, robots=world.robots)
     best = {
         criterion: fused_anchor(measurements, world.robots, criterion=criterion).anchor
         for criterion in ("mean", "max")
@@ -111,7 +174,12 @@ def scenario_bound(
     return {
         "anchor": anchor,
         "measurements": len(measurements),
+        # The bound of the simulator's model: each robot's compass error one unknown shared by
+        # its tracks (docs/fusion.md, "The compass").
         "robots": {r: math.sqrt(float(np.trace(c))) for r, c in sorted(bound.items())},
+        # The bound as if every track were independent (the bound before; not a bound of the
+        # simulator's compass).
+        "robots_independent": {r: math.sqrt(float(np.trace(c))) for r, c in sorted(before.items())},
         # The anchors minimising the mean / largest posterior variance under fusion (exact).
         "fused_anchor": best,
     }

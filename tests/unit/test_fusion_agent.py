@@ -214,13 +214,20 @@ class CoreTeam:
         rate_hz: float = 10.0,
         gross: Mapping[tuple[str, str], tuple[float, ...]] | None = None,
         blind: Sequence[tuple[str, str]] = (),
+        moving: bool = False,
         **config: object,
     ) -> None:
         from sim_harness.scenarios import load_scenario
         from sim_harness.world import World
 
         self.scenario = load_scenario(scenario)
-        self.world = World(self.scenario.team, seed=seed, dims=self.scenario.dims)
+        self.moving = moving  # the scenario's motion (else everyone stands at the start)
+        self.world = World(
+            self.scenario.team,
+            seed=seed,
+            dims=self.scenario.dims,
+            motion=self.scenario.motion if moving else None,
+        )
         self.rate_hz = rate_hz
         self.gross = dict(gross or {})  # (observer, target) -> offset added to every reading
         self.blind = set(blind)  # (observer, target) never detected
@@ -293,6 +300,8 @@ class CoreTeam:
         from protocol.messages import Measurements
 
         t = self.round / self.rate_hz
+        if self.moving:
+            self.world.advance(t)
         delivered, self.pending = self.pending, []
         for sender, message in delivered:
             for robot, core_ in self.cores.items():
@@ -328,10 +337,20 @@ class CoreTeam:
         return out
 
 
-def test_fused_agents_publish_the_fused_solution_of_what_they_hold_exactly() -> None:
+@pytest.mark.parametrize("model_heading", [True, False])
+def test_fused_agents_publish_the_fused_solution_of_what_they_hold_exactly(
+    model_heading: bool,
+) -> None:
+    from agent.fusion import FusionConfig, heading_terms
     from coordinator.crlb import RelativeMeasurement, solve
 
-    team = CoreTeam("grid3x3", "5", estimator="fused", correct_bias=True)
+    team = CoreTeam(
+        "grid3x3",
+        "5",
+        estimator="fused",
+        correct_bias=True,
+        fusion=FusionConfig(model_heading=model_heading),
+    )
     team.run(30)
     for robot, core_ in team.cores.items():
         pose = team.poses[robot]
@@ -353,6 +372,17 @@ def test_fused_agents_publish_the_fused_solution_of_what_they_hold_exactly() -> 
             for s, ms in held
             for m in ms
         ]
+        if model_heading:  # each robot's compass error one unknown, our compass's sigma
+            assert core_.yaw_std_rad > 0
+            noise, headings = heading_terms(
+                np.stack([np.asarray(m.offset) for m in measurements]),
+                np.stack([m.covariance for m in measurements]),
+                core_.yaw_std_rad,
+            )
+            measurements = [
+                RelativeMeasurement(m.source, m.target, noise[k], m.offset, m.config, headings[k])
+                for k, m in enumerate(measurements)
+            ]
         expected = solve(measurements, "5")
         assert np.asarray(pose.position) == pytest.approx(expected.positions[robot], abs=1e-9)
         assert np.asarray(pose.covariance) == pytest.approx(expected.covariances[robot], abs=1e-9)
@@ -461,8 +491,8 @@ def test_a_biased_neighbour_is_gated_not_absorbed() -> None:
 
 
 def test_without_compass_noise_the_fused_error_is_within_ten_percent_of_the_bound() -> None:
-    """The bound treats measurements as independent; the compass error is shared by all of one
-    robot's tracks. Without it (the world's compass exact) the fused error meets the bound."""
+    """Without compass noise (the world's compass exact) there is no heading error to model:
+    the bound is the independent one, and the fused error meets it."""
     from sim_harness import bounds
     from sim_harness.world import World
 
@@ -490,3 +520,37 @@ def test_without_compass_noise_the_fused_error_is_within_ten_percent_of_the_boun
     assert len(ratios) == 8
     assert np.mean(ratios) <= 1.10, ratios
     assert np.mean(ratios) >= 0.85, ratios  # nor better than the bound (beyond sampling)
+
+
+@pytest.mark.parametrize("model_heading", [True, False])
+def test_with_compass_noise_the_fused_error_is_within_ten_percent_of_the_bound_only_if_modelled(
+    model_heading: bool,
+) -> None:
+    """The world's compass (5 mrad per frame) turns all of one robot's detections at once. The
+    bound of that model (each robot's heading one unknown) is met by the estimator that models
+    it; the estimator that takes every track as independent is well above it (1.4 measured)."""
+    from agent.fusion import FusionConfig
+    from sim_harness import bounds
+
+    errors: dict[str, list[float]] = {}
+    for seed in (1, 2):
+        team = CoreTeam(
+            "grid3x3",
+            "5",
+            seed=seed,
+            estimator="fused",
+            correct_bias=True,
+            fusion=FusionConfig(model_heading=model_heading),
+        )
+        team.run(15)
+        for _ in range(12):
+            team.run(3)
+            for robot, error in team.errors().items():
+                errors.setdefault(robot, []).append(error)
+    bound = bounds.scenario_bound(team.scenario, "5")["robots"]
+    ratios = [math.sqrt(np.mean(np.square(e))) / bound[r] for r, e in errors.items()]
+    assert len(ratios) == 8
+    if model_heading:
+        assert 0.8 <= np.mean(ratios) <= 1.10, ratios
+    else:
+        assert np.mean(ratios) >= 1.25, ratios
