@@ -46,7 +46,16 @@ from typing import Any, ClassVar, Literal, TypeAlias, TypeVar
 import msgpack
 import numpy as np
 
-from protocol.distributions import Distribution, DistributionError, from_dict, short_repr
+from protocol.distributions import (
+    MAX_ABS_PARAMETER,
+    Constant,
+    Distribution,
+    DistributionError,
+    Normal,
+    Uniform,
+    from_dict,
+    short_repr,
+)
 from protocol.ids import natural_key
 from protocol.keys import is_valid_chunk
 
@@ -529,6 +538,9 @@ class EdgeReport:
 
     @staticmethod
     def from_wire(item: Any, where: str, remote: bool) -> EdgeReport:  # noqa: D102
+        fast = _plain_edge(item)
+        if fast is not None:
+            return fast
         data = _map(item, where, remote)
         error = _distributions(
             _field(data, "error", where, remote), f"{where}.error", remote, at_least=1
@@ -546,6 +558,129 @@ class EdgeReport:
                 data.get("target_kind", "robot"), f"{where}.target_kind", remote
             ),
         )
+
+
+# -- the edges fast path ----------------------------------------------------------------------
+#
+# A coordinator decodes every robot's edges heartbeat (1000 robots at 1 Hz: ~40,000
+# distributions a second), so the common case is checked with exact types and plain comparisons
+# first. The fast path accepts a subset of what the checked path accepts and builds the same
+# values; anything else -- a wrong type, a bound crossed, a non-ASCII name, an empirical
+# distribution -- returns ``None``, and the checked path gives the verdict and its message.
+# ``tests/unit/test_messages_edges_fast.py`` checks both paths agree on valid and hostile items.
+
+_PARAMETER_BOUND = MAX_ABS_PARAMETER
+_new = object.__new__
+
+
+def _plain_distributions(value: Any, at_least: int) -> dict[str, Distribution] | None:
+    """A map of parametric distributions with plain, in-range fields, else ``None``.
+
+    The frozen distributions are built by writing their ``__dict__`` (what the checked path's
+    constructors store, without a second check): about half the cost of ``Normal(mu, sigma)``.
+    """
+    if type(value) is not dict or not at_least <= len(value) <= MAX_COMPONENTS:
+        return None
+    out: dict[str, Distribution] = {}
+    distribution: Distribution
+    a: Any
+    b: Any
+    bound = _PARAMETER_BOUND
+    # Exact types (no bool); NaN fails every comparison; ints are compared exactly.
+    for name, spec in value.items():
+        # ASCII: one byte per character, so the length is the UTF-8 size.
+        if type(name) is not str or len(name) > MAX_NAME_BYTES or not name.isascii():
+            return None
+        if type(spec) is not dict:
+            return None
+        kind = spec.get("dist")
+        if kind == "normal":  # mean, std >= 0
+            a, b = spec.get("mean"), spec.get("std")
+            ta, tb = type(a), type(b)
+            if not (
+                len(spec) == 3
+                and (ta is float or ta is int)
+                and (tb is float or tb is int)
+                and -bound <= a <= bound
+                and 0 <= b <= bound
+            ):
+                return None
+            distribution = _new(Normal)
+            fields = distribution.__dict__
+            fields["mu"], fields["sigma"] = float(a), float(b)
+        elif kind == "uniform":  # low <= high
+            a, b = spec.get("low"), spec.get("high")
+            ta, tb = type(a), type(b)
+            if not (
+                len(spec) == 3
+                and (ta is float or ta is int)
+                and (tb is float or tb is int)
+                and -bound <= a <= b <= bound
+            ):
+                return None
+            distribution = _new(Uniform)
+            fields = distribution.__dict__
+            fields["low"], fields["high"] = float(a), float(b)
+        elif kind == "constant":
+            a = spec.get("value")
+            ta = type(a)
+            if not (len(spec) == 2 and (ta is float or ta is int) and -bound <= a <= bound):
+                return None
+            distribution = _new(Constant)
+            distribution.__dict__["value"] = float(a)
+        else:  # empirical, unknown, or not a string: the checked path
+            return None
+        out[name] = distribution
+    return out
+
+
+def _plain_edge(item: Any) -> EdgeReport | None:
+    """:meth:`EdgeReport.from_wire` for a plain, valid item, else ``None`` (see above)."""
+    if type(item) is not dict:
+        return None
+    target = item.get("target")
+    config = item.get("config")
+    if (
+        type(target) is not str
+        or len(target) > MAX_ID_BYTES
+        or not target.isascii()
+        or not is_valid_chunk(target)
+        or type(config) is not str
+        or len(config) > MAX_NAME_BYTES
+        or not config.isascii()
+    ):
+        return None
+    error = _plain_distributions(item.get("error"), 1)
+    if error is None:
+        return None
+    cost = _plain_distributions(item.get("cost", {}), 0)
+    if cost is None:
+        return None
+    distance: Any = item.get("distance_m")
+    if distance is not None:
+        number_type = type(distance)
+        if (number_type is not float and number_type is not int) or not (
+            0.0 <= distance <= MAX_DISTANCE_M
+        ):
+            return None
+        distance = float(distance)
+    target_kind = item.get("target_kind", "robot")
+    if target_kind == "robot":
+        target_kind = "robot"
+    elif target_kind == "landmark":
+        target_kind = "landmark"
+    else:
+        return None
+    edge = _new(EdgeReport)
+    edge.__dict__.update(
+        target=target,
+        config=config,
+        error=error,
+        cost=cost,
+        distance_m=distance,
+        target_kind=target_kind,
+    )
+    return edge
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,217 @@
+"""The edges fast path (``protocol.messages._plain_edge``) agrees with the checked path.
+
+The fast path may decline anything (then the checked path decides, with its message), but what it
+accepts the checked path must accept too, and build equal values of the same types. Seeded
+hypothesis items: valid ones near every bound, and each field replaced by hostile values
+(bools, NaN, infinities, huge integers, bytes, non-ASCII and too long names, missing and extra
+fields, empirical distributions).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgpack
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+import protocol.messages as messages
+from protocol.distributions import MAX_ABS_PARAMETER
+from protocol.messages import (
+    MAX_COMPONENTS,
+    MAX_DISTANCE_M,
+    EdgeReport,
+    Edges,
+    RemoteProtocolError,
+    decode,
+    encode,
+)
+
+HOSTILE: list[Any] = [
+    True,
+    False,
+    None,
+    math.nan,
+    math.inf,
+    -math.inf,
+    2**64,
+    -(2**64),
+    MAX_ABS_PARAMETER,
+    -MAX_ABS_PARAMETER,
+    MAX_ABS_PARAMETER * (1 + 1e-15),
+    -0.0,
+    -1.0,
+    0,
+    1,
+    "1",
+    b"x",
+    [],
+    {},
+    "é",
+    "a" * 65,
+    "a/b",
+    "@x",
+]
+
+numbers = st.one_of(
+    st.floats(-2 * MAX_ABS_PARAMETER, 2 * MAX_ABS_PARAMETER),
+    st.sampled_from([math.nan, math.inf, -math.inf]),
+    st.integers(-(2**70), 2**70),
+    st.sampled_from([MAX_ABS_PARAMETER, -MAX_ABS_PARAMETER, 0.0, -0.0, 1e-300]),
+)
+names = st.one_of(
+    st.text(max_size=70), st.sampled_from(["range", "bearing", "a" * 64, "a" * 65, "é" * 33])
+)
+
+
+@st.composite
+def distribution(draw: st.DrawFn) -> Any:
+    kind = draw(st.sampled_from(["normal", "uniform", "constant", "empirical", "other", 3]))
+    fields = {
+        "normal": ("mean", "std"),
+        "uniform": ("low", "high"),
+        "constant": ("value",),
+        "empirical": ("samples",),
+    }.get(kind if isinstance(kind, str) else "", ("x",))
+    spec: dict[Any, Any] = {"dist": kind}
+    for name in fields:
+        spec[name] = draw(st.lists(numbers, max_size=3)) if name == "samples" else draw(numbers)
+    if draw(st.booleans()) and fields:
+        del spec[draw(st.sampled_from(fields))]
+    if draw(st.integers(0, 9)) == 0:
+        spec["extra"] = 1.0
+    if draw(st.integers(0, 9)) == 0:
+        return draw(st.sampled_from(HOSTILE))
+    return spec
+
+
+def components(at_least: int) -> st.SearchStrategy[Any]:
+    return st.one_of(
+        st.dictionaries(names, distribution(), min_size=at_least, max_size=MAX_COMPONENTS + 1),
+        st.sampled_from(HOSTILE),
+    )
+
+
+@st.composite
+def edge_item(draw: st.DrawFn) -> Any:
+    item: dict[Any, Any] = {
+        "target": draw(st.one_of(st.sampled_from(["7", "r-2", "a" * 64]), names)),
+        "config": draw(names),
+        "error": draw(components(1)),
+        "cost": draw(components(0)),
+    }
+    if draw(st.booleans()):
+        item["distance_m"] = draw(
+            st.one_of(numbers, st.sampled_from([MAX_DISTANCE_M, MAX_DISTANCE_M * 1.01]))
+        )
+    if draw(st.booleans()):
+        item["target_kind"] = draw(st.sampled_from(["robot", "landmark", "x", b"robot", 1]))
+    for name in draw(st.lists(st.sampled_from(sorted(item)), max_size=2, unique=True)):
+        if draw(st.booleans()):
+            del item[name]
+        else:
+            item[name] = draw(st.sampled_from(HOSTILE))
+    if draw(st.integers(0, 9)) == 0:
+        return draw(st.sampled_from(HOSTILE))
+    return item
+
+
+def checked(item: Any, monkeypatch: pytest.MonkeyPatch) -> EdgeReport | Exception:
+    with monkeypatch.context() as patch:
+        patch.setattr(messages, "_plain_edge", lambda item: None)
+        try:
+            return EdgeReport.from_wire(item, "edges.edges[0]", True)
+        except RemoteProtocolError as err:
+            return err
+
+
+def same_values(a: Any, b: Any) -> bool:
+    """Equal, with the same types and float signs all the way down."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, float):
+        return math.copysign(1.0, a) == math.copysign(1.0, b) and a == b
+    if isinstance(a, dict):
+        return list(a) == list(b) and all(same_values(a[k], b[k]) for k in a)
+    if hasattr(a, "__dataclass_fields__"):
+        return all(same_values(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__)
+    return bool(a == b)
+
+
+@settings(max_examples=400, derandomize=True, deadline=None)
+@given(edge_item())
+def test_fast_path_accepts_only_what_the_checked_path_accepts_and_builds_the_same_values(
+    item: Any,
+) -> None:
+    fast = messages._plain_edge(item)
+    with pytest.MonkeyPatch.context() as patch:
+        slow = checked(item, patch)
+    if fast is None:
+        return
+    assert isinstance(slow, EdgeReport), f"the fast path accepted what was rejected: {slow}"
+    assert same_values(fast, slow)
+
+
+@settings(max_examples=200, derandomize=True, deadline=None)
+@given(edge_item())
+def test_decoding_an_edges_message_rejects_with_the_checked_paths_reason(item: Any) -> None:
+    body = {"robot": "1", "stamp": 1.0, "seq": 3, "edges": [item]}
+    try:
+        payload = msgpack.packb({"v": 1, "kind": "edges", "body": body}, use_bin_type=True)
+    except (OverflowError, UnicodeEncodeError):
+        assume(False)  # what no peer can send: an integer beyond 64 bits, a lone surrogate
+    with pytest.MonkeyPatch.context() as patch:
+        expected = checked(item, patch)
+    if isinstance(expected, Exception):
+        with pytest.raises(RemoteProtocolError) as caught:
+            decode(payload)
+        assert str(caught.value) == str(expected)
+    else:
+        message = decode(payload)
+        assert isinstance(message, Edges)
+        assert same_values(message.edges[0], expected)
+        assert decode(encode(message)) == message
+
+
+def test_a_typical_heartbeat_takes_the_fast_path() -> None:
+    item = {
+        "target": "2",
+        "target_kind": "robot",
+        "config": "kinect_rgbd",
+        "error": {
+            "bearing": {"dist": "normal", "mean": 0.0016, "std": 0.0012},
+            "range": {"dist": "normal", "mean": 0.019, "std": 0.014},
+        },
+        "cost": {
+            "latency_ms": {"dist": "uniform", "low": 33, "high": 50.0},
+            "power_a": {"dist": "constant", "value": 1.0},
+        },
+        "distance_m": 1.2,
+    }
+    fast = messages._plain_edge(item)
+    assert fast is not None
+    with pytest.MonkeyPatch.context() as patch:
+        assert same_values(fast, checked(item, patch))
+    assert type(fast.cost["latency_ms"].low) is float  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        ({"std": True}, "edges.edges[].error: component 'range': std must be a number"),
+        ({"std": -1e-300}, "edges.edges[].error: component 'range': std must be >= 0"),
+        ({"mean": math.nan}, "edges.edges[].error: component 'range': mean must be finite"),
+        ({"mean": 2**63}, "edges.edges[].error: component 'range': mean must be within"),
+        ({"extra": 1}, "edges.edges[].error: component 'range': normal: unexpected field"),
+    ],
+)
+def test_a_bad_distribution_is_still_named_by_field(change: dict[str, Any], reason: str) -> None:
+    spec = {"dist": "normal", "mean": 0.01, "std": 0.01} | change
+    item = {"target": "2", "config": "c", "error": {"range": spec}}
+    body = {"robot": "1", "stamp": 1.0, "seq": 3, "edges": [item]}
+    payload = msgpack.packb({"v": 1, "kind": "edges", "body": body}, use_bin_type=True)
+    with pytest.raises(RemoteProtocolError) as caught:
+        decode(payload)
+    assert str(caught.value).startswith(reason)
