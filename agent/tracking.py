@@ -116,6 +116,8 @@ class NeighbourTrack:
         kf.P[:dims, :dims] = covariance
         kf.P[dims:, dims:] = np.eye(dims) * _INITIAL_VELOCITY_VAR
         kf.H = np.hstack([np.eye(dims), np.zeros((dims, dims))])
+        kf.F = np.eye(2 * dims)  # the dt terms are written in place by each prediction
+        kf.Q = np.zeros((2 * dims, 2 * dims))
         self._kf = kf
         self._accel_var = accel_std**2
         self.last_update = stamp
@@ -129,14 +131,16 @@ class NeighbourTrack:
         dt = max(0.0, stamp - self.last_update)
         if dt == 0.0:
             return
-        d = self.dims
-        eye = np.eye(d)
-        self._kf.F = np.block([[eye, dt * eye], [np.zeros((d, d)), eye]])
-        q = self._accel_var
-        self._kf.Q = np.block(
-            [[eye * q * dt**3 / 3, eye * q * dt**2 / 2], [eye * q * dt**2 / 2, eye * q * dt]]
-        )
-        self._kf.predict()
+        # F = [[I, dt I], [0, I]] and Q = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]], written
+        # entry by entry: np.block on these 4x4 matrices was a tenth of an agent's CPU.
+        d, q, kf = self.dims, self._accel_var, self._kf
+        f, noise = kf.F, kf.Q
+        for i in range(d):
+            f[i, i + d] = dt
+            noise[i, i] = q * dt**3 / 3
+            noise[i, i + d] = noise[i + d, i] = q * dt**2 / 2
+            noise[i + d, i + d] = q * dt
+        kf.predict()
         self.last_update = stamp
 
     def update(
@@ -165,10 +169,12 @@ class NeighbourTrack:
         if stamp < self.last_update:
             return True  # out of order: older than what we already have
         kf = self._kf
-        saved = (kf.x.copy(), kf.P.copy(), self.last_update)
+        capped = gate is not None and gate_horizon_s is not None
+        saved = (kf.x.copy(), kf.P.copy(), self.last_update) if capped else None
         gate_p = None
-        if gate is not None and gate_horizon_s is not None:
-            self._predict_to(min(stamp, self.last_update + max(0.0, gate_horizon_s)))
+        horizon = self.last_update + max(0.0, gate_horizon_s or 0.0)
+        if saved is not None and horizon < stamp:  # else the capped prediction is this one
+            self._predict_to(horizon)
             gate_p = kf.P.copy()
             kf.x, kf.P, self.last_update = saved[0].copy(), saved[1].copy(), saved[2]
         self._predict_to(stamp)
@@ -183,7 +189,7 @@ class NeighbourTrack:
                 if self.rejected_run == 0:
                     self.rejected_since = stamp
                 self.rejected_run += 1
-                if gate_p is not None:  # capped: the prediction starts from the last accepted
+                if saved is not None:  # capped: the prediction starts from the last accepted
                     kf.x, kf.P, self.last_update = saved
                 return False
         self._kf.update(offset.reshape(-1, 1), R=covariance)

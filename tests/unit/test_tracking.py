@@ -272,3 +272,22 @@ def test_a_capped_gate_rejects_a_whole_failure_an_uncapped_one_lets_it_in() -> N
     assert rejected >= 10 and worst < 0.05
     _, uncapped_worst = run(None)
     assert uncapped_worst > 0.1  # the failure got in (and took the track away)
+
+
+@pytest.mark.parametrize("dims", [1, 2, 3])
+def test_prediction_is_the_constant_velocity_model_at_every_interval(dims: int) -> None:
+    # x' = F x, P' = F P F^T + Q with F = [[I, dt I], [0, I]] and the white-acceleration Q,
+    # built here with np.block as the reference; the track writes them entry by entry.
+    accel_std = 0.3
+    track = NeighbourTrack(np.arange(1.0, dims + 1.0), np.eye(dims) * 1e-2, 0.0, accel_std=0.3)
+    x, p = track._kf.x.copy(), track._kf.P.copy()
+    eye, zero, q = np.eye(dims), np.zeros((dims, dims)), accel_std**2
+    stamp = 0.0
+    for dt in (0.1, 0.05, 0.7, 0.1):
+        f = np.block([[eye, dt * eye], [zero, eye]])
+        noise = q * np.block([[eye * dt**3 / 3, eye * dt**2 / 2], [eye * dt**2 / 2, eye * dt]])
+        x, p = f @ x, f @ p @ f.T + noise
+        stamp += dt
+        track._predict_to(stamp)
+        np.testing.assert_allclose(track._kf.x, x, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(track._kf.P, p, rtol=1e-12, atol=1e-15)
