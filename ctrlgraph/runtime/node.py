@@ -38,6 +38,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -134,6 +135,10 @@ class Node:
         self._parent_heard_at = 0.0  # when our local anchor's pose last came (or we subscribed)
         self._resync_at: float | None = None
         self._resyncing = False
+        # Tokens the subscription reported gone, and when (a query's answer may be older);
+        # tokens taken up from a query and not reported by the subscription since.
+        self._gone_at: collections.OrderedDict[str, float] = collections.OrderedDict()
+        self._taken_up: set[str] = set()
         self._own_pose: bytes | None = None  # served to a new child's query
         self._tasks: set[asyncio.Task[None]] = set()
         self._wakeup: Timer | None = None
@@ -334,11 +339,23 @@ class Node:
             self._coordinator(coord_core.ControlGraphSeen(message, now))
             self._agent(agent_core.ControlGraphReceived(message, now))
 
-    def _on_token(self, key: str, alive: bool) -> None:
+    def _on_queried_token(self, key: str, alive: bool) -> None:
+        self._on_token(key, alive, queried=True)
+
+    def _on_token(self, key: str, alive: bool, *, queried: bool = False) -> None:
         parsed = keys.parse_alive_key(self.team, key)
         if parsed is None:
             self._reject(key, RemoteProtocolError("liveliness token: not a valid key"))
             return
+        if not queried:  # the subscription's word: what a query took up is confirmed or gone
+            self._taken_up.discard(key)
+            if alive:
+                self._gone_at.pop(key, None)
+            else:
+                self._gone_at[key] = self.clock.now()
+                self._gone_at.move_to_end(key)
+                while len(self._gone_at) > 2 * MAX_LIVE:
+                    self._gone_at.popitem(last=False)
         role, ident = parsed
         live = self._live_robots if role == "robot" else self._live_candidates
         if (ident in live) == alive:
@@ -502,7 +519,10 @@ class Node:
         Measured with stock Zenoh 1.10 (benchmarks/chaos_probe.py ``resume``): after a peer is
         resumed past its lease, others at times never see its re-declared token. Tokens that
         went are still learned only from the subscription (a query answered on a stalled link
-        would look like a departure).
+        would look like a departure) -- except for tokens a query took up and the subscription
+        never reported: they go when a later query no longer finds them. A token the
+        subscription reported gone since :data:`RESYNC_S` before the query is not taken up (the
+        answer may predate the departure; taken up, it would never go).
         """
         if self._resync_at is None or self._resync_at - now > RESYNC_S:
             self._resync_at = now + RESYNC_S  # the first tick, or our clock stepped back
@@ -516,6 +536,7 @@ class Node:
         task.add_done_callback(self._tasks.discard)
 
     async def _resync_tokens(self) -> None:
+        asked_at = self.clock.now()
         try:
             found: list[str] = []
             for wildcard in (
@@ -530,7 +551,24 @@ class Node:
             return
         finally:
             self._resyncing = False
-        missed = [key for key in found[: 2 * MAX_LIVE] if not self._live_token(key)]
+        found = found[: 2 * MAX_LIVE]
+        missed = [
+            key
+            for key in found
+            if not self._live_token(key)
+            and not self._gone_at.get(key, -math.inf) >= asked_at - RESYNC_S
+        ]
+        vanished = sorted(self._taken_up - set(found))
+        if vanished:
+            self.log.info(
+                "[%s] %d token(s) taken up from an earlier query are gone: %s",
+                self.name,
+                len(vanished),
+                ", ".join(vanished[:_SHOWN_NAMES]),
+            )
+        for key in vanished:
+            self._taken_up.discard(key)
+            self._contain("liveliness handler", self._on_queried_token, key, False)
         if missed:
             self.stats.resynced += len(missed)
             self.log.info(
@@ -540,7 +578,8 @@ class Node:
                 ", ".join(missed[:_SHOWN_NAMES]),
             )
         for key in missed:
-            self._contain("liveliness handler", self._on_token, key, True)
+            self._taken_up.add(key)
+            self._contain("liveliness handler", self._on_queried_token, key, True)
 
     def _summarise(self, now: float) -> None:
         """Every :data:`SUMMARY_S`, one line of what was rejected, dropped or failed."""

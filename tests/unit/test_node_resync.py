@@ -94,3 +94,70 @@ async def test_a_silent_local_anchor_is_subscribed_to_again() -> None:
         await settle()
     assert node.stats.resubscribed == 1
     await node.close()
+
+
+async def lone(robot: str = "1") -> tuple[Node, MemoryNetwork, ManualClock]:
+    network, clock = MemoryNetwork(), ManualClock(100.0)
+    node = Node(
+        MemoryTransport(network), team="t", agent=AgentConfig(team="t", robot_id=robot), clock=clock
+    )
+    await node.start()
+    await settle()
+    return node, network, clock
+
+
+async def run_for(clock: ManualClock, seconds: float) -> None:
+    for _ in range(round(seconds / 0.1)):
+        clock.advance(0.1)
+        await settle()
+
+
+async def test_an_answer_older_than_a_reported_departure_does_not_bring_the_token_back() -> None:
+    """The hostile system test's liveliness flood left phantom robots in the coordinator: a
+    query answered while 500 tokens went re-added some of them after their departures."""
+    node, network, clock = await lone()
+    key = keys.alive_robot_key("t", "t114")
+    network.set_token(key, True)
+    await settle()
+    assert "t114" in node._live_robots
+    await run_for(clock, RESYNC_S - 0.5)  # the first resync is due in half a second
+    network.set_token(key, False)  # reported gone ...
+    await settle()
+    network.tokens[key] = 1  # ... but the query's answer still has it
+    await run_for(clock, 1.0)
+    assert "t114" not in node._live_robots and node.stats.resynced == 0
+    # Still there a resync later, long after its departure: a token the subscription missed
+    # (a robot that came back), taken up then.
+    await run_for(clock, RESYNC_S)
+    assert "t114" in node._live_robots and node.stats.resynced == 1
+    await node.close()
+
+
+async def test_a_token_taken_up_from_a_query_goes_when_a_later_query_no_longer_finds_it() -> None:
+    node, network, clock = await lone()
+    key = keys.alive_robot_key("t", "7")
+    network.tokens[key] = 1  # never reported by the subscription
+    await run_for(clock, RESYNC_S + 1.0)
+    assert "7" in node._live_robots
+    del network.tokens[key]  # and its departure is not reported either
+    await run_for(clock, RESYNC_S + 1.0)
+    assert "7" not in node._live_robots
+    assert node.agent is not None and "7" not in node.agent.live_robots
+    await node.close()
+
+
+async def test_a_token_the_subscription_confirmed_stays_when_a_query_misses_it() -> None:
+    """Departures come from the subscription: a query answered over a stalled link may miss a
+    live token."""
+    node, network, clock = await lone()
+    key = keys.alive_robot_key("t", "7")
+    network.tokens[key] = 1
+    await run_for(clock, RESYNC_S + 1.0)
+    assert "7" in node._live_robots
+    del network.tokens[key]
+    network.set_token(key, True)  # the subscription reports it after all
+    await settle()
+    network.tokens.pop(key)  # and a later query's answer misses it
+    await run_for(clock, 2 * RESYNC_S)
+    assert "7" in node._live_robots
+    await node.close()
