@@ -69,7 +69,6 @@ unbiased offsets.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from collections import OrderedDict
@@ -402,17 +401,26 @@ def _validated(
     Left out: a wrong shape, not finite, beyond the message bounds, a covariance not symmetric or
     with an eigenvalue outside ``[MIN_VARIANCE_M2, MAX_ABS_COVARIANCE_M2]``, a measurement of
     itself, a repeated ``(target, config)`` of one source (the first is kept), or beyond
-    ``limit`` per source. One vectorised pass for everything a round holds.
+    ``limit`` per source. One vectorised pass for everything given.
     """
+    out, bad = _validated_by_source(sets, dims, limit)
+    return out, sum(bad.values())
+
+
+def _validated_by_source(
+    sets: Iterable[tuple[str, Iterable[Measurement]]], dims: int, limit: int = MAX_EDGES
+) -> tuple[list[RelativeMeasurement], dict[str, int]]:
+    """:func:`_validated`, with the count of malformed measurements per source."""
     shaped: list[tuple[str, Measurement]] = []
     offsets: list[FloatArray] = []
     covs: list[FloatArray] = []
-    bad = 0
+    bad: dict[str, int] = {}
     for source, measurements in sets:
         seen: set[tuple[str, str]] = set()
+        bad[source] = 0
         for k, m in enumerate(measurements):
             if k >= limit:
-                bad += 1
+                bad[source] += 1
                 continue
             offset = np.asarray(m.offset, dtype=np.float64)
             cov = np.asarray(m.covariance, dtype=np.float64)
@@ -423,7 +431,7 @@ def _validated(
                 or offset.shape != (dims,)
                 or cov.shape != (dims, dims)
             ):
-                bad += 1
+                bad[source] += 1
                 continue
             seen.add(key)
             shaped.append((source, m))
@@ -450,13 +458,16 @@ def _validated(
         & (np.max(np.abs(offset_array), axis=1) <= MAX_ABS_COORDINATE_M)
         & (eigenvalues[:, 0] >= MIN_VARIANCE_M2)
         & (eigenvalues[:, -1] <= MAX_ABS_COVARIANCE_M2)
-    )
-    out = [
-        RelativeMeasurement(source, m.target, cov_array[k], offset_array[k], m.config)
-        for k, (source, m) in enumerate(shaped)
-        if ok[k]
-    ]
-    return out, bad + int(np.count_nonzero(~ok))
+    ).tolist()
+    out = []
+    for k, (source, m) in enumerate(shaped):
+        if ok[k]:
+            out.append(
+                RelativeMeasurement(source, m.target, cov_array[k], offset_array[k], m.config)
+            )
+        else:
+            bad[source] += 1
+    return out, bad
 
 
 class FusionNode:
@@ -476,6 +487,10 @@ class FusionNode:
         # robot -> (its latest set, received at); the least recently received first. Checked
         # at each step, all together (cheaper than one small check per message).
         self._sets: OrderedDict[str, tuple[MeasurementSet, float]] = OrderedDict()
+        # robot -> (the set, the compass sigma, its measurements checked and split, how many
+        # were malformed): a set is checked once, at the first step that uses it, not every
+        # round (sets arrive at about half the rate of the steps).
+        self._prepared: dict[str, tuple[MeasurementSet, float, list[RelativeMeasurement], int]] = {}
         self._seq = 0
         threshold: dict[int, float] = {}
         if self.config.gate_probability is not None:
@@ -527,7 +542,7 @@ class FusionNode:
             del self._sets[robot]
         own = list(own)
         budget = self.config.max_measurements - len(own)
-        sets: list[tuple[str, Iterable[Measurement]]] = [(self.robot_id, own)]
+        chosen: list[tuple[str, MeasurementSet]] = []
         skipped = 0
         for robot, (message, _) in reversed(self._sets.items()):  # the most recent first
             size = min(len(message.measurements), MAX_EDGES)
@@ -535,19 +550,42 @@ class FusionNode:
                 skipped += size
                 continue
             budget -= size
-            sets.append((robot, message.measurements))
-        everything, dropped = _validated(sets, self.dims)
-        dropped += skipped
+            chosen.append((robot, message))
+        sigma = heading_std_rad if self.config.model_heading and self.dims > 1 else 0.0
+        sigma = sigma if sigma > 0 else 0.0
+        prepared = self._prepared
+        for robot in [r for r in prepared if r not in self._sets]:
+            del prepared[robot]
+        fresh: list[tuple[str, Iterable[Measurement]]] = [(self.robot_id, own)]
+        for robot, message in chosen:
+            cached = prepared.get(robot)
+            if cached is None or cached[0] is not message or cached[1] != sigma:
+                fresh.append((robot, message.measurements))
+        checked, bad = _validated_by_source(fresh, self.dims)
+        # what we publish: our tracks as they are (the split is every receiver's own model)
         published = [
             Measurement(m.target, m.config, np.asarray(m.offset), m.covariance)
-            for m in everything
+            for m in checked
             if m.source == self.robot_id
         ]
+        if sigma > 0 and checked:
+            checked = self._with_headings(checked, sigma)
+        by_source: dict[str, list[RelativeMeasurement]] = {source: [] for source, _ in fresh}
+        for m in checked:
+            by_source[m.source].append(m)
+        for robot, message in chosen:
+            if robot in by_source:
+                prepared[robot] = (message, sigma, by_source[robot], bad[robot])
+        mine = by_source[self.robot_id]
+        everything = list(mine)
+        dropped = skipped + bad[self.robot_id]
+        for robot, _ in chosen:
+            _, _, measurements, malformed = prepared[robot]
+            everything.extend(measurements)
+            dropped += malformed
         self._seq += 1
         publish = MeasurementSet(self.robot_id, now, self._seq, tuple(published))
         dims = self.dims
-        if self.config.model_heading and heading_std_rad > 0 and dims > 1 and everything:
-            everything = self._with_headings(everything, heading_std_rad)
         if anchor is None:
             return FusionResult(False, None, None, None, "no frame yet", publish, dropped=dropped)
         result: FusionResult | None = None
@@ -593,8 +631,12 @@ class FusionNode:
             rate_hz=self.config.detection_rate_hz,
             accel_std=self.config.track_accel_std,
         )
+        # A zero heading vector (a zero offset) is no heading at all.
+        live = np.any(headings != 0.0, axis=1).tolist()
         return [
-            dataclasses.replace(m, covariance=noise[k], heading=headings[k])
+            RelativeMeasurement(
+                m.source, m.target, noise[k], m.offset, m.config, headings[k] if live[k] else None
+            )
             for k, m in enumerate(measurements)
         ]
 

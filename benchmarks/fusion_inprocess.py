@@ -5,7 +5,8 @@
 The agents' sans-IO cores (``AgentCore``, ``--correct-bias``) fed by the simulated world in
 synchronous rounds, exchanging what they publish between rounds (``CoreTeam`` of
 ``tests/unit/test_fusion_agent.py``): no transport, no processes, so the machine's load does not
-enter the errors. Seeds 1 and 2, 20 rounds of warm-up, then 60 rounds sampled every third.
+enter the errors. Seeds 1 and 2, 20 rounds of warm-up, then 60 rounds sampled every third. A
+moving scenario (``center4-moving``) moves; its bound is that of its start.
 
 ``fused`` models each robot's compass error (``FusionConfig.model_heading``), ``independent``
 is the fused estimator without it (every track independent, as before). The errors are set
@@ -31,6 +32,7 @@ import test_fusion_agent  # type: ignore[import-not-found]  # noqa: E402
 
 from agent.fusion import FusionConfig  # noqa: E402
 from sim_harness.bounds import scenario_bound  # noqa: E402
+from sim_harness.scenarios import load_scenario  # noqa: E402
 
 SETTINGS: dict[str, dict[str, Any]] = {
     "tree": {"estimator": "tree"},
@@ -42,12 +44,13 @@ SETTINGS: dict[str, dict[str, Any]] = {
 def main(scenario: str, anchor: str, which: str = "tree,independent,fused") -> None:
     errors: dict[str, dict[str, list[float]]] = {}
     team: Any = None
+    moving = not load_scenario(scenario).motion.is_static  # e.g. center4-moving
     for name in which.split(","):
         start, fused, total = time.process_time(), 0, 0
         samples: dict[str, list[float]] = {}
         for seed in (1, 2):
             team = test_fusion_agent.CoreTeam(
-                scenario, anchor, seed=seed, correct_bias=True, **SETTINGS[name]
+                scenario, anchor, seed=seed, correct_bias=True, moving=moving, **SETTINGS[name]
             )
             team.run(20)
             for _ in range(20):

@@ -261,13 +261,15 @@ def heading_sources(
     A source has one when some measurement of it has a nonzero ``heading``.
     """
     allowed = None if within is None else set(within)
-    found = {
-        m.source
+    candidates = [
+        m
         for m in measurements
-        if m.heading is not None
-        and np.any(np.asarray(m.heading) != 0.0)
-        and (allowed is None or m.source in allowed)
-    }
+        if m.heading is not None and (allowed is None or m.source in allowed)
+    ]
+    if not candidates:
+        return ()
+    nonzero = np.any(np.stack([np.asarray(m.heading) for m in candidates]) != 0.0, axis=1)
+    found = {m.source for m, live in zip(candidates, nonzero.tolist(), strict=True) if live}
     return tuple(natural_sorted(found))
 
 
@@ -311,11 +313,15 @@ def _assemble(
     rows_of[:, dims : 2 * dims] = np.where(t_idx[:, None] >= 0, t_idx[:, None] * dims + span, -1)
     if headings:
         h_index = {v: k for k, v in enumerate(headings)}
-        for k, m in enumerate(measurements):
-            h = h_index.get(m.source)
-            if h is not None and m.heading is not None:
-                design[k, :, 2 * dims] = np.asarray(m.heading, dtype=np.float64)
-                rows_of[k, 2 * dims] = n * dims + h
+        which = [
+            (k, h_index[m.source], m.heading)
+            for k, m in enumerate(measurements)
+            if m.heading is not None and m.source in h_index
+        ]
+        if which:
+            at = np.array([k for k, _, _ in which], dtype=np.intp)
+            design[at, :, 2 * dims] = np.stack([np.asarray(a, dtype=np.float64) for *_, a in which])
+            rows_of[at, 2 * dims] = n * dims + np.array([h for _, h, _ in which], dtype=np.intp)
     wb = np.einsum("mij,mjk->mik", weights, design)  # W B
     blocks = np.einsum("mik,mil->mkl", design, wb)  # B^T W B
     rhs = np.einsum("mik,mi->mk", wb, offsets)  # B^T W z
