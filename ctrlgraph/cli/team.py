@@ -327,8 +327,14 @@ def _up(args: argparse.Namespace) -> int:
         return _fail("up", problem)
     protocol = "tls" if args.secure is not None else "tcp"
     seed = args.seed_endpoint or f"{protocol}/127.0.0.1:{free_port()}"
-    plan = plan_up(args, team, seed_endpoint=seed)
-    return run_async("up", lambda: _run_up(args, plan))
+    # The agent server first: its imports overlap ours (the plan's), our session and the world.
+    server = _agent_server(args, args.team or team.name)
+    try:
+        plan = plan_up(args, team, seed_endpoint=seed)
+        return run_async("up", lambda: _run_up(args, plan, server))
+    finally:
+        if server is not None:  # after _run_up has stopped the agents
+            server.close()
 
 
 def _selection_problem(args: argparse.Namespace, team: Team) -> str | None:
@@ -346,8 +352,8 @@ def _selection_problem(args: argparse.Namespace, team: Team) -> str | None:
     return None
 
 
-async def _run_up(args: argparse.Namespace, plan: UpPlan) -> int:
-    from ctrlgraph.runtime.forkserver import ForkServerError, is_agent_command
+async def _run_up(args: argparse.Namespace, plan: UpPlan, server: ForkServer | None) -> int:
+    from ctrlgraph.runtime.forkserver import ForkServerError, is_forkable
     from ctrlgraph.runtime.lifecycle import repeat, stop_on_signals
     from ctrlgraph.runtime.observer import TeamObserver
     from ctrlgraph.runtime.processes import Child, spawn, terminate
@@ -358,14 +364,7 @@ async def _run_up(args: argparse.Namespace, plan: UpPlan) -> int:
     def report(text: str) -> None:
         print(f"[{time.monotonic() - started:7.2f}s] {text}", flush=True)
 
-    # The agent server first: it imports while our session opens and the world starts.
-    server = _agent_server(args, plan, report)
-    try:
-        transport = await open_transport(plan.observer)
-    except BaseException:
-        if server is not None:
-            server.close()
-        raise
+    transport = await open_transport(plan.observer)
     observer = TeamObserver(transport, plan.team, on_change=report)
     observer.start()
     children: dict[str, Child] = {}
@@ -391,7 +390,7 @@ async def _run_up(args: argparse.Namespace, plan: UpPlan) -> int:
 
     try:
         for label, command in plan.commands:
-            if server is not None and is_agent_command(command):
+            if server is not None and is_forkable(command):
                 try:
                     children[label] = server.spawn(command)
                     continue
@@ -412,26 +411,22 @@ async def _run_up(args: argparse.Namespace, plan: UpPlan) -> int:
     finally:
         observer.close()
         terminate(children.values(), grace_s=5.0)
-        if server is not None:
-            server.close()
         await transport.close()
     return status
 
 
-def _agent_server(
-    args: argparse.Namespace, plan: UpPlan, report: Callable[[str], None]
-) -> ForkServer | None:
-    """The fork server of ``--agent-start fork`` (docs/operations.md), if it can start."""
-    from ctrlgraph.runtime.forkserver import ForkServer, is_agent_command
-
-    agents = [command for _, command in plan.commands if is_agent_command(command)]
-    if args.agent_start != "fork" or not agents or not sys.platform.startswith("linux"):
+def _agent_server(args: argparse.Namespace, team: str) -> ForkServer | None:
+    """The agent server of ``--agent-start fork`` (docs/operations.md), if it can start."""
+    if args.agent_start != "fork" or args.world_only or args.ros2:
         return None
-    room = max(len("\0".join(command).encode()) + 1 for command in agents)
+    if not sys.platform.startswith("linux"):
+        return None
+    from ctrlgraph.runtime.forkserver import ForkServer
+
     try:
-        return ForkServer(team=plan.team, room=room)
+        return ForkServer(team=team)
     except OSError as err:
-        report(f"cannot start the agent server ({err}); starting agents with exec")
+        log.warning("cannot start the agent server (%s); starting agents with exec", err)
         return None
 
 

@@ -6,20 +6,21 @@ one by one with ``exec``, a 20-robot team pays that 20 times, on a machine that 
 cores. The fork server pays once: ``ctrlgraph up`` starts it first, it imports everything an
 agent imports, freezes the garbage collector's view of those objects (:func:`gc.freeze`, so
 that collections in the children do not write to the shared pages) and then forks one child per
-agent command line it is sent. The children share the parent's pages until they write to them.
+agent command line it is sent (and the world process's, which imports nothing more). The
+children share the parent's pages until they write to them.
 
 It forks **before any thread or Zenoh session exists** in the server (Zenoh's runtime starts its
 threads at the first session; numpy's OpenBLAS is held to one thread, as ``ctrlgraph sim``
 already does for its agents): a fork copies only the calling thread, so a parent with a live
 runtime would hand its children locks held by threads they do not have.
 
-Each child shows its own agent command line in ``/proc/<pid>/cmdline`` (``ps``, ``pgrep -f``
+Each child shows its own command line in ``/proc/<pid>/cmdline`` (``ps``, ``pgrep -f``
 and the system tests find a robot's process by ``--id <id>``): the server is started with a
-blank argument long enough for the longest command, and a child writes its command's words over
+blank argument of :data:`COMMAND_ROOM` bytes, and a child writes its command's words over
 that memory, separated by NULs as the kernel expects. Its thread name (``comm``) becomes
 ``cg-<id>``.
 
-Protocol, one line each way: ``up`` writes a JSON list (a ``ctrlgraph agent`` command line) on
+Protocol, one line each way: ``up`` writes a JSON list (a command line, :func:`is_forkable`) on
 the server's stdin; the server answers ``started <pid>`` on its status pipe, and ``exit <pid>
 <returncode>`` whenever a child ends (the return code as :mod:`subprocess` gives it: ``-9`` for
 SIGKILL). :class:`ForkServer` is that client, and each :class:`ForkedAgent` answers
@@ -45,11 +46,12 @@ from collections.abc import Sequence
 from typing import TextIO
 
 __all__ = [
+    "COMMAND_ROOM",
     "PRELOAD",
     "ForkServer",
     "ForkServerError",
     "ForkedAgent",
-    "is_agent_command",
+    "is_forkable",
     "set_command_line",
 ]
 
@@ -68,7 +70,12 @@ PRELOAD = (
     "ctrlgraph.runtime.lifecycle",
     "ctrlgraph.runtime.node",
     "ctrlgraph.runtime.zenoh_transport",
+    "sim_harness.static_world",  # the world process of up, forked too
 )
+_WORLD = "sim_harness.static_world"
+# Bytes of a child's command line (``ps`` shows what fits; a longer one loses its last words,
+# never the ``--team``/``--id`` near its start). Agents' command lines are about 500 bytes.
+COMMAND_ROOM = 4096
 SERVER_WORD = "agent-server"  # in the server's command line (never the word "agent" alone)
 START_TIMEOUT_S = 120.0  # the imports, on a loaded 2-core machine
 _PR_SET_PDEATHSIG, _PR_SET_NAME = 1, 15
@@ -78,9 +85,10 @@ class ForkServerError(RuntimeError):
     """The fork server could not be started or stopped answering."""
 
 
-def is_agent_command(command: Sequence[str], python: str = sys.executable) -> bool:
-    """Whether ``command`` is a ``python -m ctrlgraph agent ...`` line this server can fork."""
-    return list(command[:4]) == [python, "-m", "ctrlgraph", "agent"]
+def is_forkable(command: Sequence[str], python: str = sys.executable) -> bool:
+    """Whether the server can fork ``command``: ``python -m ctrlgraph agent ...`` or a world."""
+    head = list(command[:4])
+    return head == [python, "-m", "ctrlgraph", "agent"] or head[:3] == [python, "-m", _WORLD]
 
 
 def _libc() -> ctypes.CDLL:
@@ -121,8 +129,10 @@ def _preload() -> None:
     configure_runtime()  # the children's Zenoh runtime settings (ZENOH_RUNTIME), inherited
     import importlib
 
+    gc.disable()  # imports allocate much and free little: collections would only slow them
     for module in PRELOAD:
         importlib.import_module(module)
+    gc.enable()
     threads = len(os.listdir("/proc/self/task"))
     if threads != 1:  # e.g. OPENBLAS_NUM_THREADS set higher by the user
         print(f"ctrlgraph agent-server: warning: forking with {threads} threads", file=sys.stderr)
@@ -144,6 +154,12 @@ def _child(command: list[str], status_fd: int, wakeup: tuple[int, int]) -> int:
     with contextlib.suppress(Exception):
         _libc().prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     set_command_line(command)
+    if command[2] == _WORLD:
+        _name_thread("cg-world")
+        sys.argv = [_WORLD, *command[3:]]
+        from sim_harness.static_world import main as world
+
+        return world(command[3:])
     robot = command[command.index("--id") + 1] if "--id" in command else "agent"
     _name_thread(f"cg-{robot}")
     sys.argv = ["ctrlgraph", *command[3:]]
@@ -250,7 +266,9 @@ class ForkedAgent:
 class ForkServer:
     """The client side: start the server, ask it for agents, learn when they exit."""
 
-    def __init__(self, *, team: str, room: int, python: str = sys.executable) -> None:
+    def __init__(
+        self, *, team: str, room: int = COMMAND_ROOM, python: str = sys.executable
+    ) -> None:
         status_r, status_w = os.pipe()
         command = [python, "-m", "ctrlgraph.runtime.forkserver", SERVER_WORD, "--team", team]
         command += ["--status-fd", str(status_w), " " * max(0, room)]
@@ -311,7 +329,7 @@ class ForkServer:
             self.drain(0.1)
 
     def spawn(self, command: Sequence[str]) -> ForkedAgent:
-        """Fork an agent running ``command`` (a ``ctrlgraph agent`` line); its handle."""
+        """Fork a child running ``command`` (:func:`is_forkable`); its handle."""
         self._wait_for(lambda: self._ready, "it was ready", START_TIMEOUT_S)
         assert self.process.stdin is not None
         self.process.stdin.write(json.dumps(list(command)).encode() + b"\n")
