@@ -148,7 +148,15 @@ class Up:
         return self
 
     async def wait_aligned(self, size: int, timeout_s: float = 180.0) -> float:
+        self.first_graph_s = self.one_frame_s = math.nan
         while not aligned(self.observer.view, size):
+            graph = self.observer.view.graph
+            now = time.monotonic() - self.started
+            if graph is not None and math.isnan(self.first_graph_s):
+                self.first_graph_s = now
+            whole = graph is not None and len(graph.members) == size and len(graph.frames) == 1
+            if whole and math.isnan(self.one_frame_s):
+                self.one_frame_s = now
             if time.monotonic() - self.started > timeout_s:
                 raise SystemExit(f"{size} robots not aligned within {timeout_s} s")
             if self.process.poll() is not None:
@@ -168,7 +176,8 @@ class Up:
         await self.transport.close()
 
 
-async def start_up(mode: str, folder: Path, count: int) -> float:
+async def start_up(mode: str, folder: Path, count: int) -> tuple[float, float, float]:
+    """Seconds from starting ``up`` to its first graph, to one frame, to every robot aligned."""
     from sim_harness.scenarios import scenario_data
 
     data = scenario_data("random20") if count == 20 else grid_team(count)
@@ -176,7 +185,8 @@ async def start_up(mode: str, folder: Path, count: int) -> float:
     team_file = folder / f"start{count}.json"
     team_file.write_text(json.dumps(data))
     async with Up(team_file, mode, folder / f"start-{mode}.log") as up:
-        return await up.wait_aligned(count)
+        took = await up.wait_aligned(count)
+        return up.first_graph_s, up.one_frame_s, took
 
 
 async def footprint(mode: str, folder: Path, count: int, window_s: float) -> dict[str, object]:
@@ -278,10 +288,13 @@ async def _run(args: argparse.Namespace) -> int:
                 times = [
                     await start_up(mode, folder, args.start_agents) for _ in range(args.starts)
                 ]
-                text = ", ".join(f"{t:.1f}" for t in times)
+                text = ", ".join(
+                    f"{t[2]:.1f} (graph {t[0]:.1f}, one frame {t[1]:.1f})" for t in times
+                )
+                median = statistics.median(t[2] for t in times)
                 print(
-                    f"start-up, --agent-start {mode}: up of {args.start_agents} robots to every "
-                    f"robot aligned: {text} s (median {statistics.median(times):.1f} s; "
+                    f"start-up, --agent-start {mode}: up of {args.start_agents} robots to "
+                    f"every robot aligned: {text} s (median {median:.1f} s; "
                     f"goal < {GOAL_START_S:.0f} s)",
                     flush=True,
                 )
