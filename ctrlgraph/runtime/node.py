@@ -74,6 +74,9 @@ STARTUP_QUERY_TIMEOUT_S = 0.5
 RESYNC_S = 5.0
 """How often a node asks for the live tokens, to take up any its subscription missed."""
 PARENT_SILENCE_S = 1.5
+EDGES_SILENCE_S = 5.0
+"""How long a live robot that sent edges may stay silent (it sends them every second) before a
+coordinator candidate subscribes to edges again."""
 """How long our local anchor may stay silent (while its token is up) before we subscribe again."""
 MAX_LIVE = MAX_ROBOTS
 """Most robots (and, separately, coordinator candidates) a node takes from liveliness tokens."""
@@ -91,6 +94,7 @@ class NodeStats:
     faults: collections.Counter[str] = field(default_factory=collections.Counter)
     resubscribed: int = 0  # times our silent local anchor's pose was subscribed to again
     resynced: int = 0  # live tokens a liveliness query found that the subscription missed
+    edges_resubscribed: int = 0  # times live robots' silent edges made us subscribe again
 
 
 class Node:
@@ -138,6 +142,10 @@ class Node:
         # Tokens the subscription reported gone, and when (a query's answer may be older);
         # tokens taken up from a query and not reported by the subscription since.
         self._gone_at: collections.OrderedDict[str, float] = collections.OrderedDict()
+        self._edges_subscription: Closeable | None = None
+        self._edges_heard: dict[str, float] = {}  # live robot -> its latest edges (our clock)
+        self._edges_checked_at = -math.inf
+        self._edges_resubscribed_at = -math.inf
         self._taken_up: set[str] = set()
         self._own_pose: bytes | None = None  # served to a new child's query
         self._tasks: set[asyncio.Task[None]] = set()
@@ -327,10 +335,25 @@ class Node:
             if reply_key == key:
                 self._contain("pose handler", self._on_pose, reply_key, payload)
 
+    def _subscribe_edges(self) -> None:
+        """(Re)subscribe to every robot's edges (coordinator candidates)."""
+        previous = self._edges_subscription
+        self._edges_subscription = self.transport.subscribe(
+            keys.robot_wildcard(self.team, "edges"),
+            self._handler("edges handler", self._on_edges),
+            lossy=False,
+            inbox=topic_policy("edges", prefer=self._live_robot_key),
+        )
+        if previous is not None:
+            previous.close()
+
     def _on_edges(self, key: str, payload: bytes) -> None:
         message = self._decode(key, payload, "edges")
         if isinstance(message, Edges):
-            self._coordinator(coord_core.EdgesReceived(message, self.clock.now()))
+            now = self.clock.now()
+            if message.robot in self._live_robots:
+                self._edges_heard[message.robot] = now
+            self._coordinator(coord_core.EdgesReceived(message, now))
 
     def _on_graph(self, key: str, payload: bytes) -> None:
         message = self._decode(key, payload, "control_graph")
@@ -365,6 +388,8 @@ class Node:
             self._reject(key, error)
             return
         (live.add if alive else live.discard)(ident)
+        if role == "robot" and not alive:
+            self._edges_heard.pop(ident, None)
         if self._membership_lines.allow(self.clock.now()):
             if role == "robot":
                 self.log.info("[%s] robot %s %s", self.name, ident, "joined" if alive else "left")
@@ -426,14 +451,7 @@ class Node:
                     )
                 )
         if self.coordinator is not None:
-            self._handles.append(
-                t.subscribe(
-                    keys.robot_wildcard(team, "edges"),
-                    self._handler("edges handler", self._on_edges),
-                    lossy=False,
-                    inbox=topic_policy("edges", prefer=self._live_robot_key),
-                )
-            )
+            self._subscribe_edges()
             coordinator = self.coordinator
             self._handles.append(
                 t.declare_queryable(
@@ -489,6 +507,7 @@ class Node:
         self._both(Tick(now))
         self._summarise(now)
         self._check_parent(now)
+        self._check_edges(now)
         self._resync(now)
 
     # -- anti-entropy: what Zenoh failed to deliver after a link stall ------------------------
@@ -512,6 +531,30 @@ class Node:
             silent,
         )
         self._subscribe_parent(parent)
+
+    def _check_edges(self, now: float) -> None:
+        """Subscribe to edges again when live robots that sent them go silent.
+
+        Silent for :data:`EDGES_SILENCE_S` (they send every second), checked every second: the
+        Zenoh defect of :meth:`_check_parent` (a coordinator was seen holding a robot's old edges
+        for good after link stalls, its graph never recomputed).
+        """
+        if self._edges_subscription is None or 0.0 <= now - self._edges_checked_at < 1.0:
+            return
+        self._edges_checked_at = now
+        silent = [r for r, at in self._edges_heard.items() if not 0.0 <= now - at < EDGES_SILENCE_S]
+        if not silent or 0.0 <= now - self._edges_resubscribed_at < EDGES_SILENCE_S:
+            return
+        self._edges_resubscribed_at = now
+        self.stats.edges_resubscribed += 1
+        shown = natural_sorted(silent)
+        self.log.info(
+            "[%s] no edges from live robot(s) %s for %.0f s or more: subscribing to edges again",
+            self.name,
+            ", ".join(shown[:_SHOWN_NAMES]) + (" ..." if len(shown) > _SHOWN_NAMES else ""),
+            EDGES_SILENCE_S,
+        )
+        self._subscribe_edges()
 
     def _resync(self, now: float) -> None:
         """Every :data:`RESYNC_S`, take up the live tokens our liveliness subscription missed.
@@ -622,6 +665,9 @@ class Node:
         if self._parent_subscription is not None:
             self._parent_subscription[1].close()
             self._parent_subscription = None
+        if self._edges_subscription is not None:
+            self._edges_subscription.close()
+            self._edges_subscription = None
         for handle in reversed(self._handles):
             handle.close()
         self._handles.clear()

@@ -12,11 +12,12 @@ from __future__ import annotations
 import pytest
 
 from agent.core import AgentConfig
+from coordinator.core import CoordinatorConfig
 from ctrlgraph.runtime.clock import ManualClock
 from ctrlgraph.runtime.memory import MemoryNetwork, MemoryTransport
-from ctrlgraph.runtime.node import PARENT_SILENCE_S, RESYNC_S, Node
+from ctrlgraph.runtime.node import EDGES_SILENCE_S, PARENT_SILENCE_S, RESYNC_S, Node
 from protocol import keys
-from protocol.messages import ControlGraphMessage, FrameInfo, ParentLink, Pose, encode
+from protocol.messages import ControlGraphMessage, Edges, FrameInfo, ParentLink, Pose, encode
 from tests.memteam import settle
 
 pytestmark = pytest.mark.asyncio
@@ -160,4 +161,45 @@ async def test_a_token_the_subscription_confirmed_stays_when_a_query_misses_it()
     network.tokens.pop(key)  # and a later query's answer misses it
     await run_for(clock, 2 * RESYNC_S)
     assert "7" in node._live_robots
+    await node.close()
+
+
+async def test_silent_edges_of_live_robots_make_a_candidate_subscribe_to_edges_again() -> None:
+    """Zenoh at times stops routing a peer's samples to a subscription after link stalls: to a
+    coordinator candidate that looks like a live robot whose edges stopped."""
+    network, clock = MemoryNetwork(), ManualClock(100.0)
+    node = Node(
+        MemoryTransport(network),
+        team="t",
+        coordinator=CoordinatorConfig(team="t", candidate_id="c"),
+        clock=clock,
+    )
+    await node.start()
+    robot = MemoryTransport(network)
+    robot.declare_token(keys.alive_robot_key("t", "5"))
+    await settle()
+    edges_key = keys.robot_key("t", "5", "edges")
+    assert node.coordinator is not None
+
+    async def heartbeats(seconds: float, seq: int) -> None:
+        for k in range(round(seconds)):
+            robot.publish(edges_key, encode(Edges("5", clock.now(), seq + k)))
+            await run_for(clock, 1.0)
+
+    await heartbeats(3, 1)
+    assert node.coordinator.edges["5"].seq == 3
+    # The node's edges subscription stops being served (the lost declaration).
+    lost = [s for s in network.subscribers if s[0].endswith("/*/edges")]
+    assert len(lost) == 1
+    network.subscribers.remove(lost[0])
+    await heartbeats(EDGES_SILENCE_S - 1, 10)
+    assert node.stats.edges_resubscribed == 0 and node.coordinator.edges["5"].seq == 3
+    await heartbeats(3, 20)
+    assert node.stats.edges_resubscribed == 1
+    assert node.coordinator.edges["5"].seq >= 20  # heard again
+    # A robot whose token went is not chased; nor one that never sent edges.
+    robot.declare_token(keys.alive_robot_key("t", "6"))
+    network.set_token(keys.alive_robot_key("t", "5"), False)
+    await run_for(clock, 4 * EDGES_SILENCE_S)
+    assert node.stats.edges_resubscribed == 1
     await node.close()
