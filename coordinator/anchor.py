@@ -384,20 +384,25 @@ def _pointwise_bound(
     pruned after the first, cheap one.
     """
     to_v = stored[:, pv]
-    ranked = np.argsort(to_v, kind="stable")
+    ranked = np.argsort(to_v, kind="stable").tolist()
+    # One row at a time into two K-sized buffers (they stay in cache): the same maxima as a
+    # rows x K block, without allocating and sweeping one.
     pointwise = np.zeros(stored.shape[1])
+    term = np.empty(stored.shape[1])
     bound = 0.0
     done = 0
     for stage in _POINTWISE_STAGES:
-        if stage == 0:  # the reverse pivots, one block
-            block = pivot_block[:, pv, None] - pivot_block
-        elif done < len(ranked):
-            chosen = ranked[done:stage]
-            block = stored[chosen] - to_v[chosen, None]
+        if stage == 0:  # the reverse pivots: d(v, t) - d(i, t)
+            for row in pivot_block:
+                np.subtract(row[pv], row, out=term)
+                np.maximum(pointwise, term, out=pointwise)
+        elif done < len(ranked):  # the stored rows nearest v: d(w, i) - d(w, v)
+            for w in ranked[done:stage]:
+                np.subtract(stored[w], to_v[w], out=term)
+                np.maximum(pointwise, term, out=pointwise)
             done = stage
         else:
             continue
-        np.maximum(pointwise, block.max(axis=0), out=pointwise)
         bound = float(pointwise.sum()) if criterion == "mean" else float(pointwise.max())
         if bound > cut:
             break

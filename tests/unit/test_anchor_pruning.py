@@ -115,3 +115,45 @@ def test_regional_bounds_are_lower_bounds_of_every_member(
     total = dist[members][:, robots].sum(axis=1)
     assert np.all(bound <= total * (1 + 1e-12) + 1e-12)
     assert bound.max() > 0.0
+
+
+@pytest.mark.parametrize("criterion", ["mean", "max"])
+@pytest.mark.parametrize(("seed", "integer"), [(21, False), (22, True)])
+def test_pointwise_bound_is_the_per_robot_maximum_and_a_lower_bound(
+    criterion: str, seed: int, integer: bool
+) -> None:
+    """Every stage's value is the block formula over the rows used so far, and bounds S_v / M_v.
+
+    Reference: per robot the largest of 0, ``d(w, i) - d(w, v)`` over the stored rows nearest
+    ``v`` first and ``d(v, t) - d(i, t)`` over the pivots, as one rows x K block (numpy).
+    """
+    graph = _team(300, seed, omni_fraction=1.0, integer=integer)
+    matrix = csr_matrix((graph.weight, (graph.src, graph.dst)), shape=(graph.n, graph.n))
+    dist = dijkstra(matrix, directed=True)
+    reach = np.isfinite(dist).sum(axis=1)
+    robots = np.flatnonzero(np.isfinite(dist[int(np.argmax(reach))]))
+    members = np.flatnonzero(np.isfinite(dist[:, robots]).all(axis=1))
+    rng = np.random.default_rng(seed)
+    stored = dist[rng.choice(members, 9, replace=False)][:, robots]  # d(w, i)
+    pivot_block = dist[robots][:, rng.choice(robots, 5, replace=False)].T  # d(i, t)
+    for pv in rng.choice(len(robots), 25, replace=False).tolist():
+        v = int(robots[pv])
+        exact = dist[v, robots]
+        ranked = np.argsort(stored[:, pv], kind="stable")
+        used = np.zeros(len(robots))
+        for stage in (2, 0, 4, 9):
+            block = (
+                pivot_block[:, pv, None] - pivot_block
+                if stage == 0
+                else stored[ranked[:stage]] - stored[ranked[:stage], pv, None]
+            )
+            used = np.maximum(used, block.max(axis=0))
+            expected = float(used.sum() if criterion == "mean" else used.max())
+            # The stages' values only grow: a cut just below this one's stops at a stage of
+            # this very value.
+            cut = math.nextafter(expected, -math.inf)
+            assert anchor._pointwise_bound(pv, stored, pivot_block, criterion, cut) == expected  # type: ignore[arg-type]
+        got = anchor._pointwise_bound(pv, stored, pivot_block, criterion, math.inf)  # type: ignore[arg-type]
+        assert got == expected
+        truth = float(exact.sum() if criterion == "mean" else exact.max())
+        assert got <= truth * (1 + 1e-12) + 1e-12
