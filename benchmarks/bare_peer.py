@@ -23,6 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robot", required=True)
     parser.add_argument("--parent", default=None)
     parser.add_argument("--connect", required=True)
+    parser.add_argument("--lease-ms", type=int, default=None, help="default: zenoh's (10 s)")
     args = parser.parse_args(argv)
 
     import msgpack
@@ -33,6 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     config.insert_json5("connect/endpoints", json.dumps([args.connect]))
     config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
     config.insert_json5("scouting/multicast/enabled", "false")
+    if args.lease_ms is not None:  # as the agents' links (four keep-alives per lease)
+        config.insert_json5("transport/link/tx/lease", str(args.lease_ms))
+        config.insert_json5("transport/link/tx/keep_alive", "4")
     session = zenoh.open(config)
     out_key = f"ctrlgraph/{args.team}-bare/robot/{args.robot}/pose"
     publisher = session.declare_publisher(out_key)

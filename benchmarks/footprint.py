@@ -17,8 +17,11 @@ Two measurements per start mode (``ctrlgraph up --agent-start``; docs/operations
   are read, and each agent's CPU split per thread (``/proc/<pid>/task/*/stat``: the main thread
   runs the Python event loop; Zenoh's threads are named by pool, e.g. ``rx-0``, ``net-1``).
 
-The named baseline is the bare peer measured in the same run; the goals (issue 11) are agents'
-mean PSS <= 60 MiB, mean CPU <= 2x the bare peers' mean, and start-up of 20 robots < 5 s.
+The bare peers keep zenoh's default lease (10 s) unless ``--bare-lease-ms 1000`` gives them the
+agents' (1 s, four keep-alives a second on every link): the share of the lease in the agents'
+Zenoh threads. The named baseline is the bare peer measured in the same run; the goals (issue
+11) are agents' mean PSS <= 60 MiB, mean CPU <= 2x the bare peers' mean, and start-up of 20
+robots < 5 s.
 """
 
 from __future__ import annotations
@@ -99,6 +102,18 @@ def thread_cpu(pid: int) -> dict[str, float]:
         name = "main" if task.name == str(pid) else re.sub(r"[-_]?\d+$", "", comm) or comm
         out[name] += seconds
     return dict(out)
+
+
+def thread_counts(pid: int) -> dict[str, int]:
+    """How many threads a process has, grouped as :func:`thread_cpu` groups them."""
+    counts: dict[str, int] = collections.Counter()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            comm = (task / "comm").read_text().strip()
+        except OSError:
+            continue
+        counts["main" if task.name == str(pid) else re.sub(r"[-_]?\d+$", "", comm) or comm] += 1
+    return dict(counts)
 
 
 def memory_mib(pid: int) -> tuple[float, float]:
@@ -189,7 +204,9 @@ async def start_up(mode: str, folder: Path, count: int) -> tuple[float, float, f
         return up.first_graph_s, up.one_frame_s, took
 
 
-async def footprint(mode: str, folder: Path, count: int, window_s: float) -> dict[str, object]:
+async def footprint(
+    mode: str, folder: Path, count: int, window_s: float, bare_lease_ms: int | None = None
+) -> dict[str, object]:
     team_file = folder / f"grid{count}.json"
     team_file.write_text(json.dumps(grid_team(count)))
     async with Up(team_file, mode, folder / f"footprint-{mode}.log") as up:
@@ -203,6 +220,8 @@ async def footprint(mode: str, folder: Path, count: int, window_s: float) -> dic
         for robot in agents:
             command = [sys.executable, "-m", "benchmarks.bare_peer", "--team", up.team]
             command += ["--robot", robot, "--connect", up.endpoint]
+            if bare_lease_ms is not None:
+                command += ["--lease-ms", str(bare_lease_ms)]
             if parents.get(robot):
                 command += ["--parent", str(parents[robot])]
             bare[robot] = subprocess.Popen(command, stdin=subprocess.DEVNULL)
@@ -214,6 +233,7 @@ async def footprint(mode: str, folder: Path, count: int, window_s: float) -> dic
             await asyncio.sleep(window_s)
             after = {name: thread_cpu(pid) for name, pid in watched.items()}
             memory = {name: memory_mib(pid) for name, pid in watched.items()}
+            counts = {name: thread_counts(pid) for name, pid in watched.items()}
             server = memory_mib(processes["@server"]) if "@server" in processes else None
         finally:
             for peer in bare.values():
@@ -230,7 +250,7 @@ async def footprint(mode: str, folder: Path, count: int, window_s: float) -> dic
             group: (after[name].get(group, 0.0) - before[name].get(group, 0.0)) / window_s
             for group in after[name]
         }
-    return {"threads": threads, "memory": memory, "server": server}
+    return {"threads": threads, "memory": memory, "server": server, "counts": counts}
 
 
 def report_footprint(mode: str, result: dict[str, object]) -> None:
@@ -278,6 +298,9 @@ def report_footprint(mode: str, result: dict[str, object]) -> None:
         parts = sorted(((sum(v) / len(names), g) for g, v in groups.items()), reverse=True)
         text = ", ".join(f"{g} {s * 100:.2f}" for s, g in parts if s >= 0.0005)
         print(f"  {kind} CPU per thread group (% of a core, mean per process): {text}")
+        counts: dict[str, dict[str, int]] = result["counts"]  # type: ignore[assignment]
+        some = counts[names[0]]
+        print(f"  {kind} threads ({names[0]}): " + ", ".join(f"{g} {n}" for g, n in some.items()))
 
 
 async def _run(args: argparse.Namespace) -> int:
@@ -299,7 +322,10 @@ async def _run(args: argparse.Namespace) -> int:
                     flush=True,
                 )
             if args.agents:
-                report_footprint(mode, await footprint(mode, folder, args.agents, args.window))
+                result = await footprint(
+                    mode, folder, args.agents, args.window, bare_lease_ms=args.bare_lease_ms
+                )
+                report_footprint(mode, result)
     return 0
 
 
@@ -311,6 +337,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--start-agents", type=int, default=20, help="start-up team (0: skip)")
     parser.add_argument("--starts", type=int, default=1, help="start-ups per mode")
     parser.add_argument("--window", type=float, default=20.0, help="CPU window, seconds")
+    parser.add_argument(
+        "--bare-lease-ms",
+        type=int,
+        default=None,
+        help="the bare peers' Zenoh lease (default zenoh's 10 s; the agents' is 1 s)",
+    )
     parser.add_argument(
         "--modes",
         type=lambda text: text.split(","),
