@@ -320,6 +320,8 @@ def _folded(edge: MonitoringEdge, objective: Objective, policy: RiskPolicy) -> f
         raise FoldError(
             f"edge {edge.source}->{edge.target} ({edge.config}) has no error components"
         )
+    if policy.kind == "neutral":  # sum_mean, inline: the coordinator folds every heartbeat
+        return math.fsum([c.mean() for c in edge.error.values()])
     return policy.fold(list(edge.error.values()))
 
 

@@ -84,7 +84,13 @@ class Vertex:
 
 
 def _frozen(mapping: Mapping[str, Distribution]) -> Mapping[str, Distribution]:
-    return MappingProxyType(dict(sorted(mapping.items())))
+    """A read-only copy ordered by name (a copy as is when already in order: the wire's)."""
+    previous = None
+    for name in mapping:
+        if previous is not None and not previous < name:
+            return MappingProxyType(dict(sorted(mapping.items())))
+        previous = name
+    return MappingProxyType(dict(mapping))
 
 
 @dataclass(frozen=True)
