@@ -415,3 +415,35 @@ def test_the_scenario_bound_models_the_compass_and_reduces_to_the_old_one_withou
         bounds.World = original  # type: ignore[misc]
     for r, value in exact["robots"].items():
         assert value == pytest.approx(exact["robots_independent"][r], rel=1e-12)
+
+
+def test_a_set_is_checked_once_and_again_when_it_or_the_compass_changes() -> None:
+    """Sets are checked and split at the first round that uses them and kept: a new set of the
+    same robot, or another compass sigma, is prepared again -- the result is always that of a
+    fresh node holding the same sets."""
+    rng = np.random.default_rng(8)
+    others, own = node_inputs(rng)
+    config = FusionConfig(gate_probability=None)
+    node = FusionNode("2", 2, config)
+    for message in others:
+        node.receive(message, 0.0)
+    node.step(own, "1", 0.0, heading_std_rad=0.005)
+    changed = MeasurementSet(
+        others[0].robot,
+        0.1,
+        2,
+        tuple(
+            Measurement(m.target, m.config, np.asarray(m.offset) + 0.01, m.covariance)
+            for m in others[0].measurements
+        ),
+    )
+    node.receive(changed, 0.1)
+    for sigma in (0.005, 0.02, 0.0):
+        got = node.step(own, "1", 0.1, heading_std_rad=sigma)
+        fresh = FusionNode("2", 2, config)
+        for message in [changed, *others[1:]]:
+            fresh.receive(message, 0.1)
+        want = fresh.step(own, "1", 0.1, heading_std_rad=sigma)
+        assert got.position is not None and want.position is not None
+        np.testing.assert_allclose(got.position, want.position, atol=1e-12)
+        np.testing.assert_allclose(got.covariance, want.covariance, atol=1e-15)
