@@ -55,3 +55,11 @@ async def test_forked_agents_align_show_their_id_and_a_killed_one_is_reported(up
             break
         await asyncio.sleep(0.05)
     assert processes_with(run.team) == {}
+
+
+async def test_exec_started_agents_align_as_children_of_up(up, example) -> None:
+    run = await up(example.path("line3"), "--agent-start", "exec")
+    await run.wait(lambda v: _aligned(v, 3), 120.0, "every robot aligned")
+    team = processes_with(run.team)
+    assert not any("agent-server" in argv for argv in team.values())
+    assert {_parent(agent_pid(run.team, robot)) for robot in ("1", "2", "3")} == {run.process.pid}
