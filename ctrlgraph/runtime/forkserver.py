@@ -26,7 +26,8 @@ the server's stdin; the server answers ``started <pid>`` on its status pipe, and
 SIGKILL). :class:`ForkServer` is that client, and each :class:`ForkedAgent` answers
 ``poll``/``wait``/``send_signal``/``kill`` like a :class:`subprocess.Popen`, so ``up``
 supervises forked and exec'ed processes the same way. Closing the server's stdin ends it once
-its children have ended. Linux only.
+its children have ended. If the server itself dies, its children get SIGTERM (a parent-death
+signal) and are reported with status 255, their real status being unknown. Linux only.
 """
 
 from __future__ import annotations
