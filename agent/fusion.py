@@ -6,6 +6,14 @@ measurement ``z = p_target - p_me`` with covariance ``R``, so the best estimate 
 in the anchor's frame is one weighted least-squares problem, and its covariance is the
 Cramér-Rao bound of the measurement graph (:mod:`coordinator.crlb`).
 
+The compass
+-----------
+One robot's compass error turns all of its detections of a frame at once, so its tracks share
+one error: each robot's heading is one unknown of the solve (``FusionConfig.model_heading``,
+on by default), and :func:`heading_terms` tells, from a track's offset and covariance alone,
+which part of that covariance the compass caused (docs/fusion.md, "The compass"). Every
+receiver splits a set the same way; what is published is the track as it is.
+
 The algorithm: shared measurements, replicated exact solve
 ----------------------------------------------------------
 Every robot publishes its own measurements (one :class:`MeasurementSet` per round: offset and

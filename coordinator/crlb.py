@@ -17,6 +17,12 @@ better -- and the WLS estimate (linear, unbiased) attains it. The same linearity
 systematic error of the estimate under known per-measurement biases: solve with the biases as
 offsets (:func:`solve`).
 
+A robot's compass error is shared by all of its measurements: with ``RelativeMeasurement.heading``
+set, the model is ``z_m = p_t - p_s + a_m eta_s + e_m`` with one unknown ``eta_s ~ N(0, 1)`` per
+source, the system is augmented with those unknowns and their prior, and the positions'
+covariance is the position block of the augmented inverse -- the CRLB of that model
+(docs/fusion.md, "The compass").
+
 What this module offers:
 
 - :func:`solve`: positions and marginal covariances of the anchor's connected component (the
