@@ -20,7 +20,6 @@ from hypothesis import strategies as st
 import protocol.messages as messages
 from protocol.distributions import MAX_ABS_PARAMETER
 from protocol.messages import (
-    MAX_COMPONENTS,
     MAX_DISTANCE_M,
     EdgeReport,
     Edges,
@@ -61,60 +60,75 @@ numbers = st.one_of(
     st.integers(-(2**70), 2**70),
     st.sampled_from([MAX_ABS_PARAMETER, -MAX_ABS_PARAMETER, 0.0, -0.0, 1e-300]),
 )
-names = st.one_of(
-    st.text(max_size=70), st.sampled_from(["range", "bearing", "a" * 64, "a" * 65, "é" * 33])
+plain = st.one_of(
+    st.floats(-MAX_ABS_PARAMETER, MAX_ABS_PARAMETER),
+    st.integers(-1000, 1000),
+    st.sampled_from([MAX_ABS_PARAMETER, -MAX_ABS_PARAMETER, 0.0, -0.0]),
 )
+names = st.one_of(
+    st.sampled_from(["range", "bearing", "latency_ms", "", "a" * 64]),
+    st.sampled_from(["a" * 65, "é" * 33, "é", "\ud800"]),
+    st.text(max_size=70),
+)
+good_names = st.sampled_from(["range", "bearing", "latency_ms", "power_a", "", "a" * 64])
+anything = st.one_of(st.sampled_from(HOSTILE), numbers, names)
 
 
 @st.composite
-def distribution(draw: st.DrawFn) -> Any:
-    kind = draw(st.sampled_from(["normal", "uniform", "constant", "empirical", "other", 3]))
-    fields = {
-        "normal": ("mean", "std"),
-        "uniform": ("low", "high"),
-        "constant": ("value",),
-        "empirical": ("samples",),
-    }.get(kind if isinstance(kind, str) else "", ("x",))
-    spec: dict[Any, Any] = {"dist": kind}
-    for name in fields:
-        spec[name] = draw(st.lists(numbers, max_size=3)) if name == "samples" else draw(numbers)
-    if draw(st.booleans()) and fields:
-        del spec[draw(st.sampled_from(fields))]
-    if draw(st.integers(0, 9)) == 0:
-        spec["extra"] = 1.0
-    if draw(st.integers(0, 9)) == 0:
-        return draw(st.sampled_from(HOSTILE))
-    return spec
-
-
-def components(at_least: int) -> st.SearchStrategy[Any]:
-    return st.one_of(
-        st.dictionaries(names, distribution(), min_size=at_least, max_size=MAX_COMPONENTS + 1),
-        st.sampled_from(HOSTILE),
-    )
+def valid_distribution(draw: st.DrawFn) -> dict[str, Any]:
+    kind = draw(st.sampled_from(["normal", "uniform", "constant"]))
+    if kind == "normal":
+        return {"dist": "normal", "mean": draw(plain), "std": abs(draw(plain))}
+    if kind == "uniform":
+        low, high = sorted([draw(plain), draw(plain)])
+        return {"dist": "uniform", "low": low, "high": high}
+    return {"dist": "constant", "value": draw(plain)}
 
 
 @st.composite
-def edge_item(draw: st.DrawFn) -> Any:
+def edge_item(draw: st.DrawFn, *, mutate: bool = True) -> Any:
+    """A valid item, and (``mutate``) half the time one hostile change to it."""
+    maps = st.dictionaries(good_names, valid_distribution(), max_size=3)
     item: dict[Any, Any] = {
-        "target": draw(st.one_of(st.sampled_from(["7", "r-2", "a" * 64]), names)),
-        "config": draw(names),
-        "error": draw(components(1)),
-        "cost": draw(components(0)),
+        "target": draw(st.sampled_from(["7", "r-2", "a" * 64])),
+        "config": draw(good_names),
+        "error": draw(st.dictionaries(good_names, valid_distribution(), min_size=1, max_size=3)),
     }
     if draw(st.booleans()):
-        item["distance_m"] = draw(
-            st.one_of(numbers, st.sampled_from([MAX_DISTANCE_M, MAX_DISTANCE_M * 1.01]))
-        )
+        item["cost"] = draw(maps)
     if draw(st.booleans()):
-        item["target_kind"] = draw(st.sampled_from(["robot", "landmark", "x", b"robot", 1]))
-    for name in draw(st.lists(st.sampled_from(sorted(item)), max_size=2, unique=True)):
-        if draw(st.booleans()):
-            del item[name]
-        else:
-            item[name] = draw(st.sampled_from(HOSTILE))
-    if draw(st.integers(0, 9)) == 0:
-        return draw(st.sampled_from(HOSTILE))
+        item["distance_m"] = draw(st.floats(0.0, 10.0) | st.integers(0, 10))
+    if draw(st.booleans()):
+        item["target_kind"] = draw(st.sampled_from(["robot", "landmark"]))
+    change = draw(st.integers(0, 21)) if mutate else 21  # 11 and above: no change
+    specs = [spec for name in ("error", "cost") for spec in item.get(name, {}).values()]
+    if change == 0:
+        return draw(anything)
+    if change == 1:
+        item[draw(st.sampled_from(sorted(item)))] = draw(anything)
+    elif change == 2:
+        del item[draw(st.sampled_from(sorted(item)))]
+    elif change == 3:
+        item["distance_m"] = draw(
+            anything | st.sampled_from([MAX_DISTANCE_M, MAX_DISTANCE_M * 1.01, -0.0, -1e-300])
+        )
+    elif change == 4:
+        item["target_kind"] = draw(st.sampled_from(["x", b"robot", 1, None, True]))
+    elif change in (5, 6) and specs:
+        spec = draw(st.sampled_from(specs))
+        spec[draw(st.sampled_from(sorted(spec)))] = draw(anything)
+    elif change == 7 and specs:
+        spec = draw(st.sampled_from(specs))
+        spec[draw(st.sampled_from(["extra", b"mean", "samples"]))] = draw(anything)
+    elif change == 8 and specs:
+        spec = draw(st.sampled_from(specs))
+        del spec[draw(st.sampled_from(sorted(spec)))]
+    elif change == 9:
+        item["error"][draw(names)] = draw(valid_distribution() | anything)
+    elif change == 10:
+        item[draw(st.sampled_from(["error", "cost"]))] = {
+            "e": {"dist": "empirical", "samples": draw(st.lists(plain | numbers, max_size=3))}
+        }
     return item
 
 
@@ -173,6 +187,15 @@ def test_decoding_an_edges_message_rejects_with_the_checked_paths_reason(item: A
         assert isinstance(message, Edges)
         assert same_values(message.edges[0], expected)
         assert decode(encode(message)) == message
+
+
+@settings(max_examples=100, derandomize=True, deadline=None)
+@given(edge_item(mutate=False))
+def test_every_plain_valid_item_takes_the_fast_path(item: Any) -> None:
+    fast = messages._plain_edge(item)
+    assert fast is not None
+    with pytest.MonkeyPatch.context() as patch:
+        assert same_values(fast, checked(item, patch))
 
 
 def test_a_typical_heartbeat_takes_the_fast_path() -> None:
