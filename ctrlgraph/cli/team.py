@@ -38,7 +38,7 @@ from ctrlgraph.runtime.zenoh_transport import DEFAULT_LEASE_MS, ZenohOptions
 if TYPE_CHECKING:
     from coordinator.sensors import SensorModel
     from coordinator.teamfile import Team
-    from ctrlgraph.runtime.forkserver import ForkServer
+    from ctrlgraph.cli.forkserver import ForkServer
     from ctrlgraph.runtime.node import Node
 
 __all__ = ["UpPlan", "add_commands", "agent_sensors", "plan_up", "run_async"]
@@ -353,7 +353,7 @@ def _selection_problem(args: argparse.Namespace, team: Team) -> str | None:
 
 
 async def _run_up(args: argparse.Namespace, plan: UpPlan, server: ForkServer | None) -> int:
-    from ctrlgraph.runtime.forkserver import ForkServerError, is_forkable
+    from ctrlgraph.cli.forkserver import ForkServerError, is_forkable
     from ctrlgraph.runtime.lifecycle import repeat, stop_on_signals
     from ctrlgraph.runtime.observer import TeamObserver
     from ctrlgraph.runtime.processes import Child, spawn, terminate
@@ -421,7 +421,7 @@ def _agent_server(args: argparse.Namespace, team: str) -> ForkServer | None:
         return None
     if not sys.platform.startswith("linux"):
         return None
-    from ctrlgraph.runtime.forkserver import ForkServer
+    from ctrlgraph.cli.forkserver import ForkServer
 
     try:
         return ForkServer(team=team)

@@ -1,4 +1,4 @@
-"""The agent server's command-line rewriting and what it forks (ctrlgraph/runtime/forkserver.py)."""
+"""The agent server's command-line rewriting and what it forks (ctrlgraph/cli/forkserver.py)."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import sys
 
 import pytest
 
-from ctrlgraph.runtime.forkserver import is_forkable
+from ctrlgraph.cli.forkserver import is_forkable
 
 REWRITE = """
 import sys
-from ctrlgraph.runtime.forkserver import set_command_line
+from ctrlgraph.cli.forkserver import set_command_line
 set_command_line(sys.stdin.read().split(","))
 sys.stdout.write(open("/proc/self/cmdline", "rb").read().hex())
 """

@@ -271,7 +271,7 @@ class ForkServer:
         self, *, team: str, room: int = COMMAND_ROOM, python: str = sys.executable
     ) -> None:
         status_r, status_w = os.pipe()
-        command = [python, "-m", "ctrlgraph.runtime.forkserver", SERVER_WORD, "--team", team]
+        command = [python, "-m", "ctrlgraph.cli.forkserver", SERVER_WORD, "--team", team]
         command += ["--status-fd", str(status_w), " " * max(0, room)]
         from ctrlgraph.runtime.processes import die_with_parent
 
@@ -355,10 +355,10 @@ class ForkServer:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m ctrlgraph.runtime.forkserver agent-server --team T --status-fd N ROOM``."""
+    """``python -m ctrlgraph.cli.forkserver agent-server --team T --status-fd N ROOM``."""
     args = sys.argv[1:] if argv is None else argv
     status_fd = int(args[args.index("--status-fd") + 1])
-    set_command_line([sys.executable, "-m", "ctrlgraph.runtime.forkserver", *args[:-1]])
+    set_command_line([sys.executable, "-m", "ctrlgraph.cli.forkserver", *args[:-1]])
     _name_thread("cg-agent-server")
     return serve(status_fd)
 
