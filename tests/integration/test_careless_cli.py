@@ -167,7 +167,7 @@ async def test_up_stops_and_fails_when_its_world_fails(capsys: pytest.CaptureFix
     )
     args = argparse.Namespace(duration=60.0, summary=False)
     started = time.monotonic()
-    status = await _run_up(args, plan)
+    status = await _run_up(args, plan, None)  # no agent server: exec, as without forking
     assert status == 1
     assert time.monotonic() - started < 30  # it stopped at once, not after --duration
     out, err = capsys.readouterr()
