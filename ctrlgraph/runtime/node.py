@@ -77,6 +77,10 @@ PARENT_SILENCE_S = 1.5
 EDGES_SILENCE_S = 5.0
 """How long a live robot that sent edges may stay silent (it sends them every second) before a
 coordinator candidate subscribes to edges again."""
+EDGES_REOPEN_S = 15.0
+"""Silent that long (three subscriptions later), the node reopens its Zenoh session."""
+REOPEN_INTERVAL_S = 60.0
+"""At most one reopening of the session in this long."""
 """How long our local anchor may stay silent (while its token is up) before we subscribe again."""
 MAX_LIVE = MAX_ROBOTS
 """Most robots (and, separately, coordinator candidates) a node takes from liveliness tokens."""
@@ -95,6 +99,7 @@ class NodeStats:
     resubscribed: int = 0  # times our silent local anchor's pose was subscribed to again
     resynced: int = 0  # live tokens a liveliness query found that the subscription missed
     edges_resubscribed: int = 0  # times live robots' silent edges made us subscribe again
+    reopened: int = 0  # times they stayed silent and we reopened our session
 
 
 class Node:
@@ -146,6 +151,7 @@ class Node:
         self._edges_heard: dict[str, float] = {}  # live robot -> its latest edges (our clock)
         self._edges_checked_at = -math.inf
         self._edges_resubscribed_at = -math.inf
+        self._reopened_at = -math.inf
         self._taken_up: set[str] = set()
         self._own_pose: bytes | None = None  # served to a new child's query
         self._tasks: set[asyncio.Task[None]] = set()
@@ -537,13 +543,24 @@ class Node:
 
         Silent for :data:`EDGES_SILENCE_S` (they send every second), checked every second: the
         Zenoh defect of :meth:`_check_parent` (a coordinator was seen holding a robot's old edges
-        for good after link stalls, its graph never recomputed).
+        for good after link stalls, its graph never recomputed). Still silent after
+        :data:`EDGES_REOPEN_S`, our session itself is broken towards them (a chaos run: a
+        coordinator resumed after a SIGSTOP heard nothing from two live robots for minutes,
+        subscribing again every 5 s, and a restarted robot never heard its graphs): the node
+        reopens it, at most every :data:`REOPEN_INTERVAL_S` -- a new Zenoh id, so every peer
+        makes its declarations again (peers see our tokens go and come back).
         """
         if self._edges_subscription is None or 0.0 <= now - self._edges_checked_at < 1.0:
             return
         self._edges_checked_at = now
         silent = [r for r, at in self._edges_heard.items() if not 0.0 <= now - at < EDGES_SILENCE_S]
-        if not silent or 0.0 <= now - self._edges_resubscribed_at < EDGES_SILENCE_S:
+        if not silent:
+            return
+        lost = [r for r in silent if not 0.0 <= now - self._edges_heard[r] < EDGES_REOPEN_S]
+        if lost and not 0.0 <= now - self._reopened_at < REOPEN_INTERVAL_S:
+            self._reopen(now, lost)
+            return
+        if 0.0 <= now - self._edges_resubscribed_at < EDGES_SILENCE_S:
             return
         self._edges_resubscribed_at = now
         self.stats.edges_resubscribed += 1
@@ -555,6 +572,31 @@ class Node:
             EDGES_SILENCE_S,
         )
         self._subscribe_edges()
+
+    def _reopen(self, now: float, lost: list[str]) -> None:
+        self._reopened_at = now
+        for robot in self._edges_heard:
+            self._edges_heard[robot] = now  # the new session's links need a moment
+        shown = natural_sorted(lost)
+        self.log.warning(
+            "[%s] no edges from live robot(s) %s for %.0f s or more, subscribing again did not "
+            "help: reopening the Zenoh session",
+            self.name,
+            ", ".join(shown[:_SHOWN_NAMES]) + (" ..." if len(shown) > _SHOWN_NAMES else ""),
+            EDGES_REOPEN_S,
+        )
+        task = asyncio.get_running_loop().create_task(self._reopen_session())
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _reopen_session(self) -> None:
+        try:
+            await self.transport.reopen()
+            self.stats.reopened += 1
+        except asyncio.CancelledError:
+            raise
+        except Exception as err:
+            self.faults.count("reopening the session", err)
 
     def _resync(self, now: float) -> None:
         """Every :data:`RESYNC_S`, take up the live tokens our liveliness subscription missed.

@@ -554,16 +554,23 @@ class ZenohTransport:
                 declared.detach()
             await asyncio.to_thread(self.session.close)
             config = self.options.to_config()
-            session = None
-            for attempt in range(REOPEN_ATTEMPTS):  # the old listener may take a moment to go
+            session, attempt = None, 0
+            while session is None:  # without a session we are of no use: keep trying
+                if self._closed:
+                    return
                 try:
                     session = await asyncio.to_thread(zenoh.open, config)
-                    break
                 except Exception as err:
-                    if attempt == REOPEN_ATTEMPTS - 1:
-                        raise TransportError(_open_failure(self.options, err)) from None
-                    await asyncio.sleep(0.1)
-            assert session is not None
+                    attempt += 1
+                    if attempt == REOPEN_ATTEMPTS:  # the old listener may take a moment to go
+                        log.warning(
+                            "reopening the Zenoh session: %s; trying again every second",
+                            _open_failure(self.options, err),
+                        )
+                    await asyncio.sleep(0.1 if attempt < REOPEN_ATTEMPTS else 1.0)
+            if self._closed:  # closed while we were opening it
+                await asyncio.to_thread(session.close)
+                return
             self.session = session
             self._declared = live
             for declared in live:
@@ -582,7 +589,8 @@ class ZenohTransport:
 
 
 REOPEN_ATTEMPTS = 50
-"""Tries (0.1 s apart) to open the fresh session of :meth:`ZenohTransport.reopen`."""
+"""Tries 0.1 s apart to open the fresh session of :meth:`ZenohTransport.reopen` (then one a
+second, logged once)."""
 
 
 # Zenoh's receive pool, unless the user sets ZENOH_RUNTIME. When a link dies without a FIN (a

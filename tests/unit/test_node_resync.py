@@ -15,7 +15,14 @@ from agent.core import AgentConfig
 from coordinator.core import CoordinatorConfig
 from ctrlgraph.runtime.clock import ManualClock
 from ctrlgraph.runtime.memory import MemoryNetwork, MemoryTransport
-from ctrlgraph.runtime.node import EDGES_SILENCE_S, PARENT_SILENCE_S, RESYNC_S, Node
+from ctrlgraph.runtime.node import (
+    EDGES_REOPEN_S,
+    EDGES_SILENCE_S,
+    PARENT_SILENCE_S,
+    REOPEN_INTERVAL_S,
+    RESYNC_S,
+    Node,
+)
 from protocol import keys
 from protocol.messages import ControlGraphMessage, Edges, FrameInfo, ParentLink, Pose, encode
 from tests.memteam import settle
@@ -202,4 +209,31 @@ async def test_silent_edges_of_live_robots_make_a_candidate_subscribe_to_edges_a
     network.set_token(keys.alive_robot_key("t", "5"), False)
     await run_for(clock, 4 * EDGES_SILENCE_S)
     assert node.stats.edges_resubscribed == 1
+    await node.close()
+
+
+async def test_edges_silent_after_subscribing_again_make_the_node_reopen_its_session() -> None:
+    """A chaos run: a coordinator resumed after a SIGSTOP heard nothing from two live robots for
+    minutes although it subscribed again every 5 s; only a new session helps then."""
+    network, clock = MemoryNetwork(), ManualClock(100.0)
+    transport = MemoryTransport(network)
+    node = Node(
+        transport, team="t", coordinator=CoordinatorConfig(team="t", candidate_id="c"), clock=clock
+    )
+    await node.start()
+    robot = MemoryTransport(network)
+    robot.declare_token(keys.alive_robot_key("t", "5"))
+    await settle()
+    robot.publish(keys.robot_key("t", "5", "edges"), encode(Edges("5", clock.now(), 1)))
+    await settle()
+    # Nothing more from robot 5, whose token stays up.
+    await run_for(clock, EDGES_REOPEN_S - 0.5)
+    assert transport.reopened == 0 and node.stats.edges_resubscribed >= 2
+    await run_for(clock, 1.5)
+    assert transport.reopened == 1 and node.stats.reopened == 1
+    # Not again before REOPEN_INTERVAL_S, however long it stays silent.
+    await run_for(clock, REOPEN_INTERVAL_S - 2.0)
+    assert transport.reopened == 1
+    await run_for(clock, 3.0)
+    assert transport.reopened == 2
     await node.close()
