@@ -335,6 +335,11 @@ class CoordinatorCore:
             self._update_members(out)
             self._check(now)
 
+    @property
+    def counted_from_edges(self) -> frozenset[str]:
+        """Robots counted live from their edges alone (their token never reported to us)."""
+        return frozenset(self._edge_live)
+
     def _forget_edges(self, robot: str) -> None:
         self.edges.pop(robot, None)
         self._edges_at.pop(robot, None)

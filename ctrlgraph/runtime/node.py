@@ -548,17 +548,28 @@ class Node:
         coordinator resumed after a SIGSTOP heard nothing from two live robots for minutes,
         subscribing again every 5 s, and a restarted robot never heard its graphs): the node
         reopens it, at most every :data:`REOPEN_INTERVAL_S` -- a new Zenoh id, so every peer
-        makes its declarations again (peers see our tokens go and come back).
+        makes its declarations again (peers see our tokens go and come back). So does a robot
+        the coordinator core counts from its edges alone (its messages reach us, its token does
+        not: the same chaos run, robot 6 never saw robot 1's tokens again and would not follow
+        its graphs).
         """
         if self._edges_subscription is None or 0.0 <= now - self._edges_checked_at < 1.0:
             return
         self._edges_checked_at = now
+        assert self.coordinator is not None
+        tokenless = self.coordinator.counted_from_edges
+        if tokenless and not 0.0 <= now - self._reopened_at < REOPEN_INTERVAL_S:
+            # Their messages reach us, their tokens do not: our session's view is inconsistent.
+            self._reopen(now, sorted(tokenless), "whose tokens we do not see")
+            return
         silent = [r for r, at in self._edges_heard.items() if not 0.0 <= now - at < EDGES_SILENCE_S]
         if not silent:
             return
         lost = [r for r in silent if not 0.0 <= now - self._edges_heard[r] < EDGES_REOPEN_S]
         if lost and not 0.0 <= now - self._reopened_at < REOPEN_INTERVAL_S:
-            self._reopen(now, lost)
+            self._reopen(
+                now, lost, f"silent for {EDGES_REOPEN_S:.0f} s or more, after subscribing again"
+            )
             return
         if 0.0 <= now - self._edges_resubscribed_at < EDGES_SILENCE_S:
             return
@@ -573,17 +584,16 @@ class Node:
         )
         self._subscribe_edges()
 
-    def _reopen(self, now: float, lost: list[str]) -> None:
+    def _reopen(self, now: float, robots: list[str], why: str) -> None:
         self._reopened_at = now
         for robot in self._edges_heard:
             self._edges_heard[robot] = now  # the new session's links need a moment
-        shown = natural_sorted(lost)
+        shown = natural_sorted(robots)
         self.log.warning(
-            "[%s] no edges from live robot(s) %s for %.0f s or more, subscribing again did not "
-            "help: reopening the Zenoh session",
+            "[%s] edges of robot(s) %s %s: reopening the Zenoh session",
             self.name,
             ", ".join(shown[:_SHOWN_NAMES]) + (" ..." if len(shown) > _SHOWN_NAMES else ""),
-            EDGES_REOPEN_S,
+            why,
         )
         task = asyncio.get_running_loop().create_task(self._reopen_session())
         self._tasks.add(task)

@@ -237,3 +237,30 @@ async def test_edges_silent_after_subscribing_again_make_the_node_reopen_its_ses
     await run_for(clock, 3.0)
     assert transport.reopened == 2
     await node.close()
+
+
+async def test_a_robot_counted_from_its_edges_alone_makes_the_node_reopen_its_session() -> None:
+    """Its messages reach us and its token does not: our session's view is inconsistent."""
+    network, clock = MemoryNetwork(), ManualClock(100.0)
+    transport = MemoryTransport(network)
+    node = Node(
+        transport, team="t", coordinator=CoordinatorConfig(team="t", candidate_id="c"), clock=clock
+    )
+    await node.start()
+    robot = MemoryTransport(network)
+    # Robot 1's token is never reported to us (nor found by a liveliness query).
+    for k in range(3):
+        robot.publish(keys.robot_key("t", "1", "edges"), encode(Edges("1", clock.now(), 1 + k)))
+        await run_for(clock, 1.0)
+    assert transport.reopened == 0
+    for k in range(3):
+        robot.publish(keys.robot_key("t", "1", "edges"), encode(Edges("1", clock.now(), 4 + k)))
+        await run_for(clock, 1.0)
+    assert node.coordinator is not None
+    assert node.coordinator.counted_from_edges == {"1"}
+    assert transport.reopened == 1 and node.stats.reopened == 1
+    for k in range(20):  # not again before REOPEN_INTERVAL_S
+        robot.publish(keys.robot_key("t", "1", "edges"), encode(Edges("1", clock.now(), 7 + k)))
+        await run_for(clock, 1.0)
+    assert transport.reopened == 1
+    await node.close()
