@@ -542,6 +542,10 @@ class ZenohTransport:
         self._declared.append(declared)
         return declared
 
+    def is_closed(self) -> bool:
+        """Whether :meth:`close` was called (it may be, while :meth:`reopen` awaits)."""
+        return self._closed
+
     async def reopen(self) -> None:  # noqa: D102
         if self._closed or self._reopening or self.options is None:
             return
@@ -556,7 +560,7 @@ class ZenohTransport:
             config = self.options.to_config()
             session, attempt = None, 0
             while session is None:  # without a session we are of no use: keep trying
-                if self._closed:
+                if self.is_closed():
                     return
                 try:
                     session = await asyncio.to_thread(zenoh.open, config)
@@ -568,7 +572,7 @@ class ZenohTransport:
                             _open_failure(self.options, err),
                         )
                     await asyncio.sleep(0.1 if attempt < REOPEN_ATTEMPTS else 1.0)
-            if self._closed:  # closed while we were opening it
+            if self.is_closed():  # closed while we were opening it
                 await asyncio.to_thread(session.close)
                 return
             self.session = session
