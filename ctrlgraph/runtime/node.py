@@ -89,6 +89,11 @@ _SHOWN_NAMES = 10
 _T = TypeVar("_T")
 
 
+def _names(ids: list[str]) -> str:
+    """``ids`` for a log line: the first :data:`_SHOWN_NAMES`, then ``...`` if there are more."""
+    return ", ".join(ids[:_SHOWN_NAMES]) + (" ..." if len(ids) > _SHOWN_NAMES else "")
+
+
 @dataclass
 class NodeStats:
     """Counters a test or an operator can read."""
@@ -579,7 +584,7 @@ class Node:
         self.log.info(
             "[%s] no edges from live robot(s) %s for %.0f s or more: subscribing to edges again",
             self.name,
-            ", ".join(shown[:_SHOWN_NAMES]) + (" ..." if len(shown) > _SHOWN_NAMES else ""),
+            _names(shown),
             EDGES_SILENCE_S,
         )
         self._subscribe_edges()
@@ -592,7 +597,7 @@ class Node:
         self.log.warning(
             "[%s] edges of robot(s) %s %s: reopening the Zenoh session",
             self.name,
-            ", ".join(shown[:_SHOWN_NAMES]) + (" ..." if len(shown) > _SHOWN_NAMES else ""),
+            _names(shown),
             why,
         )
         task = asyncio.get_running_loop().create_task(self._reopen_session())
