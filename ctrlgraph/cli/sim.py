@@ -268,10 +268,10 @@ def _sim(args: argparse.Namespace) -> int:
         level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s %(message)s"
     )
     if args.dump:
-        from sim_harness.scenarios import ScenarioError, scenario_data
+        from sim_harness.scenarios import ScenarioError, load_scenario
 
-        try:
-            print(json.dumps(scenario_data(args.scenario), indent=1))
+        try:  # a built-in or a file, checked as a run would check it
+            print(json.dumps(dict(load_scenario(args.scenario).data), indent=1))
         except ScenarioError as err:
             print(f"ctrlgraph sim: error: {err}", file=sys.stderr)
             return 2

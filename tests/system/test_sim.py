@@ -87,8 +87,20 @@ def test_overtake4_switches_the_anchor_to_robot_4(tmp_path: Path) -> None:
     assert "robot 4 over time" in result.stdout
 
 
-def test_bad_scenarios_exit_with_a_message() -> None:
+def test_bad_scenarios_exit_with_a_message(tmp_path: Path) -> None:
     result = sim("atlantis")
     assert result.returncode == 2 and "neither a built-in scenario" in result.stderr
     dumped = sim("zigzag6", "--dump")
     assert dumped.returncode == 0 and json.loads(dumped.stdout)["team"] == "zigzag6"
+    # A scenario file dumps as it loads (checked), e.g. one edited from a built-in's dump.
+    data = json.loads(dumped.stdout)
+    data["sim"]["perception"] = {"gross_failures": {"rate": 0.0, "pairs": {"2->1": 0.01}}}
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(data))
+    again = sim(str(edited), "--dump")
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["sim"]["perception"] == data["sim"]["perception"]
+    data["sim"]["perception"]["gross_failures"]["pairs"] = {"2-1": 0.01}
+    edited.write_text(json.dumps(data))
+    broken = sim(str(edited), "--dump")
+    assert broken.returncode == 2 and "'2-1' is not 'observer->target'" in broken.stderr
