@@ -228,6 +228,10 @@ class FusionResult:
         How many measurements the solution used.
     dropped
         How many received or own measurements were malformed and left out this round.
+    full_solve
+        Whether this round assembled and factorised ``H`` and gated from scratch; ``False``:
+        it re-solved this round's offsets with the last full solve's model
+        (``FusionConfig.refactor_interval_s``).
     publish
         What to publish: this robot's own measurements.
     """
@@ -243,6 +247,7 @@ class FusionResult:
     gated: tuple[Gated, ...] = ()
     used: int = 0
     dropped: int = 0
+    full_solve: bool = True
 
 
 @dataclass(frozen=True)
@@ -279,6 +284,17 @@ class FusionConfig:
         The rate of the detections the tracks filter and the tracks' acceleration noise
         (:class:`agent.tracking.NeighbourTrack`): what :func:`heading_terms` needs to tell the
         share of a track's covariance that its robot's compass caused.
+    refactor_interval_s, refactor_tolerance
+        Between full solves a round re-solves only the offsets: while the anchor, the compass
+        sigma and the measurements held (sources, targets, configurations) stay the same and
+        each track's covariance is within ``refactor_tolerance`` (relative, Frobenius) of the
+        last full solve's -- its heading vector within that share of the track's scale -- the
+        round's positions are that solve's ``H^-1`` applied to this round's ``b`` (that solve's
+        weights, this round's offsets), its covariance is that solve's, and the gate tests
+        every measurement against that solve's covariances with this round's residuals (any
+        failure: a full solve this round). A full solve -- ``H`` assembled and factorised, the
+        gate decided from scratch -- happens at least every ``refactor_interval_s`` (0: every
+        round, the estimator before). docs/fusion.md ("Cost") gives what it saves and changes.
     """
 
     gate_probability: float | None = 0.9999
@@ -291,6 +307,8 @@ class FusionConfig:
     model_heading: bool = True
     detection_rate_hz: float = 10.0
     track_accel_std: float = DEFAULT_ACCEL_STD
+    refactor_interval_s: float = 0.5
+    refactor_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
         if self.gate_probability is not None and not 0.0 < self.gate_probability < 1.0:
@@ -302,6 +320,8 @@ class FusionConfig:
             raise ValueError("the max_* settings must be >= 0 and message_timeout_s > 0")
         if not (self.detection_rate_hz > 0 and self.track_accel_std > 0):
             raise ValueError("detection_rate_hz and track_accel_std must be > 0")
+        if not (self.refactor_interval_s >= 0 and self.refactor_tolerance >= 0):
+            raise ValueError("refactor_interval_s and refactor_tolerance must be >= 0")
 
 
 # -- the compass: one heading error per robot -------------------------------------------------
@@ -498,8 +518,12 @@ class FusionNode:
         # robot -> (the set, the compass sigma, its measurements checked and split, how many
         # were malformed): a set is checked once, at the first step that uses it, not every
         # round (sets arrive at about half the rate of the steps).
-        self._prepared: dict[str, tuple[MeasurementSet, float, list[RelativeMeasurement], int]] = {}
+        self._prepared: dict[
+            str, tuple[MeasurementSet, float, list[RelativeMeasurement], int, _Block]
+        ] = {}
         self._seq = 0
+        # The last full solve's model, for the rounds that only re-solve the offsets.
+        self._linear: _Linearised | None = None
         threshold: dict[int, float] = {}
         if self.config.gate_probability is not None:
             for dof in range(1, dims + 1):
@@ -583,14 +607,18 @@ class FusionNode:
             by_source[m.source].append(m)
         for robot, message in chosen:
             if robot in by_source:
-                prepared[robot] = (message, sigma, by_source[robot], bad[robot])
+                listed = by_source[robot]
+                prepared[robot] = (message, sigma, listed, bad[robot], _Block.of(listed, self.dims))
         mine = by_source[self.robot_id]
         everything = list(mine)
+        held = [_Block.of(mine, self.dims)]
         dropped = skipped + bad[self.robot_id]
         for robot, _ in chosen:
-            _, _, measurements, malformed = prepared[robot]
+            _, _, measurements, malformed, block = prepared[robot]
             everything.extend(measurements)
+            held.append(block)
             dropped += malformed
+        blocks: list[_Block] | None = held
         self._seq += 1
         publish = MeasurementSet(self.robot_id, now, self._seq, tuple(published))
         dims = self.dims
@@ -603,13 +631,17 @@ class FusionNode:
             known |= {m.target for m in everything if m.source == self.robot_id}
             kept = [m for m in everything if m.source in known and m.target in known]
             dropped += len(everything) - len(kept)
-            everything = kept
+            everything, blocks = kept, None
             vertices = {v for m in everything for v in (m.source, m.target)}
             if len(vertices) > self.config.max_vertices:
                 reason = f"{len(vertices)} vertices, more than {self.config.max_vertices}"
                 result = FusionResult(False, anchor, None, None, reason, publish, dropped=dropped)
         if result is None:
-            result = self._solve(everything, anchor, publish, dropped)
+            result = self._offsets_only(blocks, anchor, sigma, publish, dropped, now)
+        if result is None:
+            result = self._solve(everything, blocks, anchor, sigma, publish, dropped, now)
+        elif not result.fused:
+            self._linear = None
         if anchor != self.robot_id or result.fused:
             return result
         # The anchor is the origin by definition, even when nothing measures it.
@@ -651,12 +683,19 @@ class FusionNode:
     def _solve(
         self,
         measurements: list[RelativeMeasurement],
+        blocks: list[_Block] | None,
         anchor: str,
+        sigma: float,
         publish: MeasurementSet,
         dropped: int,
+        now: float,
     ) -> FusionResult:
+        """The full solve: assemble, factorise, gate from scratch; keep its model for later."""
+        self._linear = None
+        offered = measurements
         me, dims = self.robot_id, self.dims
         gated: list[Gated] = []
+        terms: tuple[_Layout, _GateTerms | None, FloatArray] | None = None
         for _ in range(self.config.max_rejections + 1):
             component = next((c for c in components(measurements) if anchor in c), None)
             if component is None:
@@ -679,19 +718,20 @@ class FusionNode:
             except (np.linalg.LinAlgError, ValueError) as err:
                 reason = f"information matrix not positive definite ({err})"
                 return FusionResult(False, anchor, None, None, reason, publish, dropped=dropped)
-            rejected = self._gate(inside, solution)
+            terms = self._gate_terms(inside, solution)
+            rejected = self._gate(inside, solution, terms)
             if rejected is None or len(gated) == self.config.max_rejections:
                 break
             index, record = rejected
             gated.append(record)
             measurements = [m for m in measurements if m is not inside[index]]
+        assert terms is not None and solution.joint is not None
         if me == anchor:  # the origin by definition
             block = np.zeros((dims, dims))
         else:
-            assert solution.joint is not None
             k = solution.order.index(me)
             block = solution.joint[k * dims : (k + 1) * dims, k * dims : (k + 1) * dims]
-        return FusionResult(
+        result = FusionResult(
             True,
             anchor,
             solution.positions[me],
@@ -704,36 +744,246 @@ class FusionNode:
             used=len(inside),
             dropped=dropped,
         )
+        if self.config.refactor_interval_s > 0 and blocks is not None:
+            self._linear = _Linearised.of(
+                offered,
+                blocks,
+                inside,
+                solution,
+                terms,
+                anchor,
+                sigma,
+                now,
+                result,
+                self._threshold,
+                self.config.refactor_tolerance,
+            )
+        return result
+
+    def _gate_terms(
+        self, measurements: list[RelativeMeasurement], solution: Solution
+    ) -> tuple[_Layout, _GateTerms | None, FloatArray]:
+        """The layout of ``measurements`` on ``solution``, the gate's terms, the noise whitening."""
+        layout = _Layout.of(measurements, solution)
+        whitening = _noise_whitening(measurements)
+        if not self._threshold:
+            return layout, None, whitening
+        assert solution.joint is not None
+        gate = _GateTerms.of(layout, solution.joint, whitening, self.config.min_redundancy)
+        return layout, gate, whitening
 
     def _gate(
-        self, measurements: list[RelativeMeasurement], solution: Solution
+        self,
+        measurements: list[RelativeMeasurement],
+        solution: Solution,
+        terms: tuple[_Layout, _GateTerms | None, FloatArray],
     ) -> tuple[int, Gated] | None:
         """The measurement to drop (index, record), or ``None`` when every one passes."""
-        if not self._threshold or not measurements:
+        layout, gate, _ = terms
+        if gate is None or not measurements:
             return None
-        statistic, dof = leave_one_out_statistics(
-            measurements, solution, self.config.min_redundancy
-        )
-        failing = [
-            (float(statistic[k]) / self._threshold[int(dof[k])], k)
-            for k in range(len(measurements))
-            if dof[k] > 0 and float(statistic[k]) > self._threshold[int(dof[k])]
-        ]
+        offsets = np.stack([_offset_of(m) for m in measurements])
+        statistic = gate.statistics(layout.residuals(offsets, _unknowns(solution)))
+        return self._worst(measurements, statistic, gate.dof)
+
+    def _worst(
+        self,
+        measurements: list[RelativeMeasurement],
+        statistic: FloatArray,
+        dof: npt.NDArray[np.intp],
+    ) -> tuple[int, Gated] | None:
+        """The failing measurement with the largest statistic relative to its gate, if any."""
+        limits = _limits(self._threshold, dof)
+        ratio = statistic / limits
+        failing = np.flatnonzero(statistic > limits).tolist()
         if not failing:
             return None
         # The largest statistic relative to its gate; ties in natural order of the measurement.
-        failing.sort(
-            key=lambda item: (
-                -item[0],
-                natural_key(measurements[item[1]].source),
-                natural_key(measurements[item[1]].target),
-                measurements[item[1]].config,
-            )
+        k = min(
+            failing,
+            key=lambda j: (
+                -float(ratio[j]),
+                natural_key(measurements[j].source),
+                natural_key(measurements[j].target),
+                measurements[j].config,
+            ),
         )
-        k = failing[0][1]
         m = measurements[k]
         threshold = self._threshold[int(dof[k])]
         return k, Gated(m.source, m.target, m.config, float(statistic[k]), int(dof[k]), threshold)
+
+    def _offsets_only(
+        self,
+        blocks: list[_Block] | None,
+        anchor: str,
+        sigma: float,
+        publish: MeasurementSet,
+        dropped: int,
+        now: float,
+    ) -> FusionResult | None:
+        """The round from the last full solve's model and this round's offsets, if it may be.
+
+        ``None`` -- a full solve is due -- when the interval has passed, the anchor or the
+        measurements held changed, some measurement's covariance moved beyond the tolerance, or
+        some measurement fails the gate (``FusionConfig.refactor_interval_s``).
+        """
+        linear = self._linear
+        if linear is None or blocks is None or (linear.anchor, linear.sigma) != (anchor, sigma):
+            return None
+        if not 0 <= now - linear.at < self.config.refactor_interval_s:
+            return None
+        if len(blocks) != len(linear.blocks):
+            return None
+        for new, old in zip(blocks, linear.blocks, strict=True):
+            if new is old:
+                continue
+            if new.keys != old.keys or new.moved(old, linear.tolerance):
+                return None
+        offsets = np.concatenate([block.offsets for block in blocks])[linear.used]
+        rhs = np.einsum("mkj,mj->mk", linear.gain, offsets)
+        b = np.bincount(linear.rows.ravel(), rhs.ravel(), minlength=linear.size + 1)
+        unknowns = np.concatenate([linear.joint @ b[: linear.size], np.zeros(1)])
+        if linear.gate is not None:
+            statistic = linear.gate.statistics(linear.layout.residuals(offsets, unknowns))
+            if np.any(statistic > linear.limits):
+                return None  # a measurement fails: the gate decides afresh
+        base, dims = linear.result, self.dims
+        positions = {v: unknowns[k * dims : (k + 1) * dims] for k, v in enumerate(linear.order)}
+        positions[anchor] = np.zeros(dims)
+        return FusionResult(
+            True,
+            anchor,
+            positions[self.robot_id],
+            base.covariance,
+            None,
+            publish,
+            members=base.members,
+            positions=positions,
+            gated=base.gated,
+            used=base.used,
+            dropped=dropped,
+            full_solve=False,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class _Block:
+    """One source's measurements as arrays: their keys, offsets and track covariances.
+
+    The track covariance is the noise with the heading share added back (the covariance as
+    published), the quantity whose change forces a full solve.
+    """
+
+    keys: tuple[tuple[str, str, str], ...]
+    offsets: FloatArray
+    marginal: FloatArray
+    heading: FloatArray
+
+    @classmethod
+    def of(cls, measurements: list[RelativeMeasurement], dims: int) -> _Block:
+        if not measurements:
+            return cls((), np.zeros((0, dims)), np.zeros((0, dims, dims)), np.zeros((0, dims)))
+        keys = tuple((m.source, m.target, m.config) for m in measurements)
+        offsets = np.stack([_offset_of(m) for m in measurements])
+        marginal = np.stack([m.covariance for m in measurements])
+        heading = np.zeros((len(measurements), dims))
+        headed = [(k, m.heading) for k, m in enumerate(measurements) if m.heading is not None]
+        if headed:
+            at = np.array([k for k, _ in headed], dtype=np.intp)
+            heading[at] = np.stack([np.asarray(h, dtype=np.float64) for _, h in headed])
+            marginal += heading[:, :, None] * heading[:, None, :]
+        return cls(keys, offsets, marginal, heading)
+
+    def moved(self, old: _Block, tolerance: float) -> bool:
+        """Whether these measurements' model is beyond ``tolerance`` of ``old``'s (same keys).
+
+        A track covariance that changed by more than ``tolerance`` relative (Frobenius), or a
+        heading vector by more than ``tolerance`` of the track's standard deviation scale.
+        """
+        if not self.keys:
+            return False
+        scale = np.linalg.norm(old.marginal, axis=(1, 2))
+        change = np.linalg.norm(self.marginal - old.marginal, axis=(1, 2)) / scale
+        turn = np.linalg.norm(self.heading - old.heading, axis=1) / np.sqrt(scale)
+        return bool(np.max(change) > tolerance or np.max(turn) > tolerance)
+
+
+def _limits(threshold: dict[int, float], dof: npt.NDArray[np.intp]) -> FloatArray:
+    """The gate's threshold per measurement (infinite where nothing is tested)."""
+    table = np.array([math.inf] + [threshold[k] for k in range(1, len(threshold) + 1)])
+    return np.asarray(table[dof], dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class _Linearised:
+    """What a full solve leaves for the rounds until the next (``FusionConfig.refactor_*``).
+
+    The solve's linear model: the measurements offered (``keys``, in order) with their noise
+    covariances and heading vectors, which of them it used (``used``, after gating), their
+    layout on its unknowns, ``B^T W`` per used measurement (``gain``), ``H^-1`` and the gate's
+    terms -- everything but the offsets.
+    """
+
+    anchor: str
+    sigma: float
+    at: float
+    blocks: tuple[_Block, ...]
+    tolerance: float
+    used: npt.NDArray[np.intp]
+    layout: _Layout
+    gain: FloatArray
+    joint: FloatArray
+    gate: _GateTerms | None
+    limits: FloatArray
+    order: tuple[str, ...]
+    result: FusionResult
+
+    @property
+    def rows(self) -> npt.NDArray[np.intp]:
+        return self.layout.rows
+
+    @property
+    def size(self) -> int:
+        return self.layout.size
+
+    @classmethod
+    def of(
+        cls,
+        offered: list[RelativeMeasurement],
+        blocks: list[_Block],
+        inside: list[RelativeMeasurement],
+        solution: Solution,
+        terms: tuple[_Layout, _GateTerms | None, FloatArray],
+        anchor: str,
+        sigma: float,
+        now: float,
+        result: FusionResult,
+        threshold: dict[int, float],
+        tolerance: float,
+    ) -> _Linearised:
+        assert solution.joint is not None
+        layout, gate, whitening = terms
+        position = {id(m): k for k, m in enumerate(offered)}
+        used = np.array([position[id(m)] for m in inside], dtype=np.intp)
+        # B^T W: W = L^-T L^-1 of the used measurements' noise.
+        weight = np.einsum("mji,mjk->mik", whitening, whitening)
+        gain = np.einsum("mil,mij->mlj", layout.design, weight)
+        limits = _limits(threshold, gate.dof) if gate is not None else np.zeros(0)
+        return cls(
+            anchor,
+            sigma,
+            now,
+            tuple(blocks),
+            tolerance,
+            used,
+            layout,
+            gain,
+            solution.joint,
+            gate,
+            limits,
+            solution.order,
+            result,
+        )
 
 
 def leave_one_out_statistics(
@@ -753,53 +1003,114 @@ def leave_one_out_statistics(
     ``I - L^-1 P L^-T``, ``R = L L^T``, in ``[0, 1]`` -- reaches ``min_redundancy`` count; a
     bridge has none (``dof = 0``, statistic 0).
     """
-    joint = solution.joint
-    if joint is None:
+    if solution.joint is None:
         raise ValueError("the solution needs its joint covariance (solve(..., joint=True))")
-    dims = measurements[0].dims if measurements else 1
-    order = solution.order
-    n = len(order)
-    size = joint.shape[0]
-    index = {v: k for k, v in enumerate(order)}
-    h_index = {v: n * dims + k for k, v in enumerate(solution.headings)}
-    # Each measurement predicts B x with B = [-I (source), +I (target), a (source's heading)];
-    # the anchor, anything outside the component and a missing heading are row `size` of a
-    # zero-padded covariance.
-    padded = np.zeros((size + 1, size + 1))
-    padded[:size, :size] = joint
-    span = np.arange(dims)
-    count = len(measurements)
-    s = np.array([index.get(m.source, -1) for m in measurements], dtype=np.intp)
-    t = np.array([index.get(m.target, -1) for m in measurements], dtype=np.intp)
-    local = 2 * dims + 1
-    rows = np.full((count, local), size, dtype=np.intp)
-    rows[:, :dims] = np.where(s[:, None] >= 0, s[:, None] * dims + span, size)
-    rows[:, dims : 2 * dims] = np.where(t[:, None] >= 0, t[:, None] * dims + span, size)
-    design = np.zeros((count, dims, local))
-    design[:, :, :dims] = -np.eye(dims)
-    design[:, :, dims : 2 * dims] = np.eye(dims)
-    zero = np.zeros(dims)
-    positions = solution.positions
-    errors = solution.heading_errors
-    residual = np.empty((count, dims))
-    for k, m in enumerate(measurements):
-        predicted = positions.get(m.target, zero) - positions.get(m.source, zero)
-        h = h_index.get(m.source)
-        if h is not None and m.heading is not None:
-            rows[k, 2 * dims] = h
-            design[k, :, 2 * dims] = m.heading
-            predicted = predicted + m.heading * errors[m.source]
-        residual[k] = np.asarray(m.offset if m.offset is not None else zero) - predicted
-    sub = padded[rows[:, :, None], rows[:, None, :]]
-    fitted = np.einsum("mik,mkl,mjl->mij", design, sub, design)
+    if not measurements:
+        return np.zeros(0), np.zeros(0, dtype=np.intp)
+    layout = _Layout.of(measurements, solution)
+    terms = _GateTerms.of(layout, solution.joint, _noise_whitening(measurements), min_redundancy)
+    offsets = np.stack([_offset_of(m) for m in measurements])
+    return terms.statistics(layout.residuals(offsets, _unknowns(solution))), terms.dof
+
+
+def _offset_of(m: RelativeMeasurement) -> FloatArray:
+    return np.zeros(m.dims) if m.offset is None else np.asarray(m.offset, dtype=np.float64)
+
+
+def _noise_whitening(measurements: list[RelativeMeasurement]) -> FloatArray:
+    """``L^-1`` per measurement, ``R = L L^T`` its noise covariance (M x d x d)."""
     chol = np.linalg.cholesky(np.stack([m.covariance for m in measurements]))
-    inv_chol = np.linalg.inv(chol)
-    scaled = np.einsum("mij,mjk,mlk->mil", inv_chol, fitted, inv_chol)
-    redundancy, vectors = np.linalg.eigh(
-        np.eye(dims)[None] - 0.5 * (scaled + np.swapaxes(scaled, 1, 2))
-    )
-    whitened = np.einsum("mij,mj->mi", inv_chol, residual)
-    projected = np.einsum("mji,mj->mi", vectors, whitened) ** 2
-    tested = redundancy >= min_redundancy
-    statistic = np.where(tested, projected / np.where(tested, redundancy, 1.0), 0.0).sum(axis=1)
-    return np.asarray(statistic, dtype=np.float64), np.asarray(tested.sum(axis=1), dtype=np.intp)
+    return np.asarray(np.linalg.inv(chol), dtype=np.float64)
+
+
+def _unknowns(solution: Solution) -> FloatArray:
+    """The solution as one vector in ``H``'s row order (positions, then headings), and a 0."""
+    parts = [solution.positions[v] for v in solution.order]
+    parts.append(np.array([solution.heading_errors[v] for v in solution.headings]))
+    parts.append(np.zeros(1))
+    return np.asarray(np.concatenate(parts), dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class _Layout:
+    """Each measurement as ``z = B x + e`` over a solution's unknowns (vectorised).
+
+    ``B`` is ``[-I (source), +I (target), a (the source's heading)]``; ``rows[m, c]`` is the
+    unknown column ``c`` of measurement ``m`` multiplies, ``size`` (one past the last) for the
+    anchor, a vertex outside the component or no heading -- a zero-padded row.
+    """
+
+    rows: npt.NDArray[np.intp]
+    design: FloatArray
+    size: int
+
+    @classmethod
+    def of(cls, measurements: list[RelativeMeasurement], solution: Solution) -> _Layout:
+        dims = measurements[0].dims
+        order = solution.order
+        n = len(order)
+        size = n * dims + len(solution.headings)
+        index = {v: k for k, v in enumerate(order)}
+        h_index = {v: n * dims + k for k, v in enumerate(solution.headings)}
+        span = np.arange(dims)
+        count = len(measurements)
+        s = np.array([index.get(m.source, -1) for m in measurements], dtype=np.intp)
+        t = np.array([index.get(m.target, -1) for m in measurements], dtype=np.intp)
+        local = 2 * dims + 1
+        rows = np.full((count, local), size, dtype=np.intp)
+        rows[:, :dims] = np.where(s[:, None] >= 0, s[:, None] * dims + span, size)
+        rows[:, dims : 2 * dims] = np.where(t[:, None] >= 0, t[:, None] * dims + span, size)
+        design = np.zeros((count, dims, local))
+        design[:, :, :dims] = -np.eye(dims)
+        design[:, :, dims : 2 * dims] = np.eye(dims)
+        which = [
+            (k, h_index[m.source], m.heading)
+            for k, m in enumerate(measurements)
+            if m.heading is not None and m.source in h_index
+        ]
+        if which:
+            at = np.array([k for k, _, _ in which], dtype=np.intp)
+            rows[at, 2 * dims] = np.array([h for _, h, _ in which], dtype=np.intp)
+            design[at, :, 2 * dims] = np.stack([np.asarray(a, dtype=np.float64) for *_, a in which])
+        return cls(rows, design, size)
+
+    def residuals(self, offsets: FloatArray, unknowns: FloatArray) -> FloatArray:
+        """``z - B x`` per measurement (``unknowns``: :func:`_unknowns`, the padding 0 last)."""
+        fitted = np.einsum("mik,mk->mi", self.design, unknowns[self.rows])
+        return np.asarray(offsets - fitted, dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class _GateTerms:
+    """What the leave-one-out statistic needs besides the residuals (fixed by the solve)."""
+
+    project: FloatArray
+    """``V^T L^-1`` per measurement: residual -> its coordinates along the redundancy axes."""
+    scale: FloatArray
+    """``1 / redundancy`` along each axis that is tested, 0 along the others."""
+    dof: npt.NDArray[np.intp]
+
+    @classmethod
+    def of(
+        cls, layout: _Layout, joint: FloatArray, whitening: FloatArray, min_redundancy: float
+    ) -> _GateTerms:
+        size = layout.size
+        padded = np.zeros((size + 1, size + 1))
+        padded[:size, :size] = joint
+        rows, design = layout.rows, layout.design
+        sub = padded[rows[:, :, None], rows[:, None, :]]
+        fitted = np.einsum("mik,mkl,mjl->mij", design, sub, design)
+        scaled = np.einsum("mij,mjk,mlk->mil", whitening, fitted, whitening)
+        dims = whitening.shape[1]
+        redundancy, vectors = np.linalg.eigh(
+            np.eye(dims)[None] - 0.5 * (scaled + np.swapaxes(scaled, 1, 2))
+        )
+        tested = redundancy >= min_redundancy
+        scale = np.where(tested, 1.0 / np.where(tested, redundancy, 1.0), 0.0)
+        project = np.einsum("mji,mjk->mik", vectors, whitening)
+        return cls(project, scale, np.asarray(tested.sum(axis=1), dtype=np.intp))
+
+    def statistics(self, residuals: FloatArray) -> FloatArray:
+        """``r^T (R - P)^-1 r`` over the tested directions, per measurement."""
+        projected = np.einsum("mij,mj->mi", self.project, residuals) ** 2
+        return np.asarray((projected * self.scale).sum(axis=1), dtype=np.float64)

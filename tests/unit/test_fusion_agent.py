@@ -349,7 +349,9 @@ def test_fused_agents_publish_the_fused_solution_of_what_they_hold_exactly(
         "5",
         estimator="fused",
         correct_bias=True,
-        fusion=FusionConfig(model_heading=model_heading),
+        # every round a full solve (the rounds between re-solve the offsets only:
+        # tests/unit/test_fusion_refactor.py)
+        fusion=FusionConfig(model_heading=model_heading, refactor_interval_s=0.0),
     )
     team.run(30)
     for robot, core_ in team.cores.items():

@@ -423,7 +423,7 @@ def test_a_set_is_checked_once_and_again_when_it_or_the_compass_changes() -> Non
     fresh node holding the same sets."""
     rng = np.random.default_rng(8)
     others, own = node_inputs(rng)
-    config = FusionConfig(gate_probability=None)
+    config = FusionConfig(gate_probability=None, refactor_interval_s=0.0)  # every round solved
     node = FusionNode("2", 2, config)
     for message in others:
         node.receive(message, 0.0)
