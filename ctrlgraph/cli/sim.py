@@ -22,7 +22,7 @@ import logging
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ctrlgraph.runtime.options import (
     coordinator_config,
@@ -37,12 +37,16 @@ from ctrlgraph.runtime.options import (
     rerun_target,
 )
 
+if TYPE_CHECKING:
+    from sim_harness.world import GrossFailures
+
 __all__ = [
     "COMPARISONS",
     "THESIS_DURATION_S",
     "THESIS_TRIALS",
     "Progress",
     "add_commands",
+    "perception_line",
     "protocol_of",
     "settings_of_args",
 ]
@@ -239,10 +243,7 @@ async def _run(args: argparse.Namespace) -> int:
             "setting, min-ID against optimal)"
         )
     if gross is not None and gross.enabled:
-        print(
-            f"perception: gross marker-detection failures, rate {gross.rate:g} per detection, "
-            f"{gross.min_m:g}-{gross.max_m:g} m for {gross.duration_s:g} s"
-        )
+        print(perception_line(gross))
     print(report.table(scenario, document))
     for text in (report.bounds(document), report.costs(document) if args.compare else ""):
         if text:
@@ -261,6 +262,16 @@ async def _run(args: argparse.Namespace) -> int:
         if target is not None and target.endswith(".rrd"):
             print(f"recording: {target}  (open it with: rerun {target})")
     return 0
+
+
+def perception_line(gross: GrossFailures) -> str:
+    """The run header's line for gross failures, with every per-stream rate (``pairs``)."""
+    streams = ", ".join(f"{pair} {rate:g}" for pair, rate in sorted(gross.pairs.items()))
+    return (
+        f"perception: gross marker-detection failures, rate {gross.rate:g} per detection"
+        f"{f' ({streams})' if streams else ''}, "
+        f"{gross.min_m:g}-{gross.max_m:g} m for {gross.duration_s:g} s"
+    )
 
 
 def _sim(args: argparse.Namespace) -> int:

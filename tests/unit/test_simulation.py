@@ -355,3 +355,18 @@ def test_gross_failures_per_pair_and_from_the_scenario_file(tmp_path) -> None:
     path.write_text('{"robots": [{"id": "1"}], "sim": {"perception": {"outliers": 1}}}')
     with pytest.raises(ScenarioError, match="unknown field 'outliers'"):
         load_scenario(str(path))
+
+
+def test_the_run_header_names_every_per_stream_failure_rate() -> None:
+    from ctrlgraph.cli.sim import perception_line
+    from sim_harness.world import GrossFailures
+
+    plain = GrossFailures.from_dict({"rate": 0.005})
+    assert perception_line(plain) == (
+        "perception: gross marker-detection failures, rate 0.005 per detection, 0.1-0.5 m for 1 s"
+    )
+    pairs = GrossFailures.from_dict({"rate": 0.0, "pairs": {"3->2": 0.01, "2->1": 0.02}})
+    assert perception_line(pairs) == (
+        "perception: gross marker-detection failures, rate 0 per detection "
+        "(2->1 0.02, 3->2 0.01), 0.1-0.5 m for 1 s"
+    )
