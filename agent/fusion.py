@@ -431,14 +431,17 @@ def _validated(
     itself, a repeated ``(target, config)`` of one source (the first is kept), or beyond
     ``limit`` per source. One vectorised pass for everything given.
     """
-    out, bad = _validated_by_source(sets, dims, limit)
+    out, bad, _, _ = _validated_by_source(sets, dims, limit)
     return out, sum(bad.values())
 
 
 def _validated_by_source(
     sets: Iterable[tuple[str, Iterable[Measurement]]], dims: int, limit: int = MAX_EDGES
-) -> tuple[list[RelativeMeasurement], dict[str, int]]:
-    """:func:`_validated`, with the count of malformed measurements per source."""
+) -> tuple[list[RelativeMeasurement], dict[str, int], FloatArray, FloatArray]:
+    """:func:`_validated`, with the count of malformed measurements per source.
+
+    Also the offsets and covariances of the well-formed ones, stacked in their order.
+    """
     shaped: list[tuple[str, Measurement]] = []
     offsets: list[FloatArray] = []
     covs: list[FloatArray] = []
@@ -466,7 +469,7 @@ def _validated_by_source(
             offsets.append(offset)
             covs.append(cov)
     if not shaped:
-        return [], bad
+        return [], bad, np.zeros((0, dims)), np.zeros((0, dims, dims))
     offset_array = np.stack(offsets)
     cov_array = np.stack(covs)
     finite = np.all(np.isfinite(offset_array), axis=1) & np.all(np.isfinite(cov_array), axis=(1, 2))
@@ -495,7 +498,8 @@ def _validated_by_source(
             )
         else:
             bad[source] += 1
-    return out, bad
+    good = np.asarray(ok, dtype=bool)
+    return out, bad, offset_array[good], cov_array[good]
 
 
 class FusionNode:
@@ -593,25 +597,27 @@ class FusionNode:
             cached = prepared.get(robot)
             if cached is None or cached[0] is not message or cached[1] != sigma:
                 fresh.append((robot, message.measurements))
-        checked, bad = _validated_by_source(fresh, self.dims)
+        checked, bad, offsets, covariances = _validated_by_source(fresh, self.dims)
         # what we publish: our tracks as they are (the split is every receiver's own model)
         published = [
             Measurement(m.target, m.config, np.asarray(m.offset), m.covariance)
             for m in checked
             if m.source == self.robot_id
         ]
+        headings = np.zeros(offsets.shape)
         if sigma > 0 and checked:
-            checked = self._with_headings(checked, sigma)
+            checked, headings = self._with_headings(checked, sigma, offsets, covariances)
         by_source: dict[str, list[RelativeMeasurement]] = {source: [] for source, _ in fresh}
         for m in checked:
             by_source[m.source].append(m)
+        fresh_blocks = _Block.split(by_source, offsets, covariances, headings)
         for robot, message in chosen:
             if robot in by_source:
                 listed = by_source[robot]
-                prepared[robot] = (message, sigma, listed, bad[robot], _Block.of(listed, self.dims))
+                prepared[robot] = (message, sigma, listed, bad[robot], fresh_blocks[robot])
         mine = by_source[self.robot_id]
         everything = list(mine)
-        held = [_Block.of(mine, self.dims)]
+        held = [fresh_blocks[self.robot_id]]
         dropped = skipped + bad[self.robot_id]
         for robot, _ in chosen:
             _, _, measurements, malformed, block = prepared[robot]
@@ -659,11 +665,16 @@ class FusionNode:
         )
 
     def _with_headings(
-        self, measurements: list[RelativeMeasurement], heading_std_rad: float
-    ) -> list[RelativeMeasurement]:
-        """The measurements with their share of their robot's compass error (the model)."""
-        offsets = np.stack([np.asarray(m.offset) for m in measurements])
-        covs = np.stack([m.covariance for m in measurements])
+        self,
+        measurements: list[RelativeMeasurement],
+        heading_std_rad: float,
+        offsets: FloatArray,
+        covs: FloatArray,
+    ) -> tuple[list[RelativeMeasurement], FloatArray]:
+        """The measurements with their share of their robot's compass error (the model).
+
+        ``offsets`` and ``covs`` are theirs, stacked; also returns the heading vectors so.
+        """
         noise, headings = heading_terms(
             offsets,
             covs,
@@ -678,7 +689,7 @@ class FusionNode:
                 m.source, m.target, noise[k], m.offset, m.config, headings[k] if live[k] else None
             )
             for k, m in enumerate(measurements)
-        ]
+        ], headings
 
     def _solve(
         self,
@@ -868,10 +879,10 @@ class FusionNode:
 
 @dataclass(frozen=True, eq=False)
 class _Block:
-    """One source's measurements as arrays: their keys, offsets and track covariances.
+    """One source's measurements as arrays: keys, offsets, track covariances, heading vectors.
 
-    The track covariance is the noise with the heading share added back (the covariance as
-    published), the quantity whose change forces a full solve.
+    The track covariance is the one received or tracked (before the compass split): with the
+    heading vectors, the quantity whose change forces a full solve.
     """
 
     keys: tuple[tuple[str, str, str], ...]
@@ -880,19 +891,24 @@ class _Block:
     heading: FloatArray
 
     @classmethod
-    def of(cls, measurements: list[RelativeMeasurement], dims: int) -> _Block:
-        if not measurements:
-            return cls((), np.zeros((0, dims)), np.zeros((0, dims, dims)), np.zeros((0, dims)))
-        keys = tuple((m.source, m.target, m.config) for m in measurements)
-        offsets = np.stack([_offset_of(m) for m in measurements])
-        marginal = np.stack([m.covariance for m in measurements])
-        heading = np.zeros((len(measurements), dims))
-        headed = [(k, m.heading) for k, m in enumerate(measurements) if m.heading is not None]
-        if headed:
-            at = np.array([k for k, _ in headed], dtype=np.intp)
-            heading[at] = np.stack([np.asarray(h, dtype=np.float64) for _, h in headed])
-            marginal += heading[:, :, None] * heading[:, None, :]
-        return cls(keys, offsets, marginal, heading)
+    def split(
+        cls,
+        by_source: dict[str, list[RelativeMeasurement]],
+        offsets: FloatArray,
+        covariances: FloatArray,
+        headings: FloatArray,
+    ) -> dict[str, _Block]:
+        """One block per source, from the stacked offsets, covariances and heading vectors.
+
+        ``by_source`` lists the measurements in the order they are stacked, source by source.
+        """
+        out, start = {}, 0
+        for source, listed in by_source.items():
+            end = start + len(listed)
+            keys = tuple((m.source, m.target, m.config) for m in listed)
+            out[source] = cls(keys, offsets[start:end], covariances[start:end], headings[start:end])
+            start = end
+        return out
 
     def moved(self, old: _Block, tolerance: float) -> bool:
         """Whether these measurements' model is beyond ``tolerance`` of ``old``'s (same keys).
