@@ -12,9 +12,10 @@ third. A moving scenario (``center4-moving``) moves; its bound is that of its st
 ``fused`` models each robot's compass error (``FusionConfig.model_heading``), ``independent``
 is the fused estimator without it (every track independent, as before), ``fused-every-round``
 is ``fused`` with a full solve every round (``FusionConfig(refactor_interval_s=0)``). The errors
-are set against both bounds of ``sim_harness.bounds.scenario_bound``: the bound of the
-simulator's compass model (``robots``) and the bound as if every track were independent
-(``robots_independent``).
+are set against the bounds of ``sim_harness.bounds.scenario_bound``: of the simulator's compass
+model with the error standing targets' tracks have (``robots``), the same with the tracks'
+Kalman covariances (``robots_kalman``, the bound before), and as if every track were
+independent (``robots_independent``).
 
 ``--per-robot`` prints each robot's RMS / CRLB with a 95 % confidence interval. A robot's error
 is strongly correlated in time (its tracks average over about a second), so the samples of one
@@ -118,19 +119,26 @@ def main(argv: list[str] | None = None) -> None:
     for name, per_seed in errors.items():
         rms = {r: math.sqrt(np.mean(v)) for r, v in per_seed.items()}
         line = f"{name}: {len(per_seed)} robots, mean error {1000 * mean_errors[name]:.1f} mm"
-        for label, key in (("compass modelled", "robots"), ("independent", "robots_independent")):
+        for label, key in (
+            ("standing tracks", "robots"),
+            ("Kalman covariances", "robots_kalman"),
+            ("independent", "robots_independent"),
+        ):
             bound = bounds[key]
             ratios = [rms[r] / bound[r] for r in per_seed]
             line += f"; RMS / CRLB ({label}) mean {np.mean(ratios):.2f}, max {np.max(ratios):.2f}"
         print(line)
         if args.per_robot:
             for robot in sorted(per_seed, key=int):
-                bound = bounds["robots"][robot]
-                ratio, low, high = interval(per_seed[robot], bound)
-                print(
-                    f"  robot {robot}: RMS {1000 * rms[robot]:.2f} mm, CRLB {1000 * bound:.2f} mm,"
-                    f" ratio {ratio:.3f} [95 % CI {low:.3f}, {high:.3f}] over {len(seeds)} seeds"
-                )
+                line = f"  robot {robot}: RMS {1000 * rms[robot]:.2f} mm"
+                for key in ("robots", "robots_kalman"):
+                    bound = bounds[key][robot]
+                    ratio, low, high = interval(per_seed[robot], bound)
+                    line += (
+                        f"; {key} {1000 * bound:.2f} mm, ratio {ratio:.3f}"
+                        f" [95 % CI {low:.3f}, {high:.3f}]"
+                    )
+                print(line + f" ({len(seeds)} seeds)")
 
 
 if __name__ == "__main__":

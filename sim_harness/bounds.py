@@ -9,8 +9,13 @@ covariances, not one detection's (docs/fusion.md) -- and solved by :func:`coordi
 
 The tracks' steady state is the constant-velocity Kalman filter of :mod:`agent.tracking`
 iterated on its covariance alone (the Riccati recursion, every track at once) at the
-detection rate. It is the bound of an unbiased estimator: uncorrected sensor bias (run without
-``--correct-bias``) is beyond it.
+detection rate. The filter's own covariance assumes a target whose velocity wanders with the
+tracker's acceleration noise; a standing target's track (a standing team, or a rigid formation
+moving at constant velocity) only carries its detections' noise through the filter's gains --
+5-15 % less in standard deviation on the bundled teams. The bound (``robots``) is of that
+error, so that it stays below what the simulator's tracks can give; ``robots_kalman`` is the
+same with the filter's covariances (the bound before, above it). It is the bound of an unbiased
+estimator: uncorrected sensor bias (run without ``--correct-bias``) is beyond it.
 """
 
 from __future__ import annotations
@@ -64,7 +69,8 @@ def steady_track_split(
     ``shared`` (``(n, d, d)``, ``None``: zeros) is the part of each detection covariance that is
     the robot's compass error, ``J J^T sigma^2``: the same recursion, with the filter's own gains
     and that noise alone as input (no process noise), gives the part of the track's covariance
-    it causes -- exactly, since the filter is linear.
+    it causes -- exactly, since the filter is linear. With ``shared`` the whole detection
+    covariance, that part is the error a standing target's track has.
     """
     r = np.asarray(detection_covariances, dtype=np.float64)
     n, d, _ = r.shape
@@ -115,7 +121,10 @@ def scenario_bound(
 ) -> dict[str, Any]:
     """``sqrt(trace(CRLB))`` per robot (metres) in ``anchor``'s frame, at the scenario's start.
 
-    Robots not connected to ``anchor`` through any measurement have no bound (left out). Also
+    ``robots`` is the bound of standing targets' tracks (see the module docstring),
+    ``robots_kalman`` that of the tracks' Kalman covariances, ``robots_independent`` the latter
+    with every track independent (no shared compass error). Robots not connected to ``anchor``
+    through any measurement have no bound (left out). Also
     the fused-mean and fused-max anchors of the same measurements
     (:func:`coordinator.crlb.fused_anchor`), to report where they differ from ``anchor``.
     """
@@ -142,30 +151,39 @@ def scenario_bound(
             compass.append(np.outer(jacobian, jacobian) * world.compass_std_rad**2)
     if not keys:
         return {"anchor": anchor, "robots": {}, "robots_independent": {}}
-    steady, shared = steady_track_split(
-        np.stack(covariances), np.stack(compass), rate_hz, accel_std=accel_std
-    )
+    noise = np.stack(covariances)
+    steady, shared = steady_track_split(noise, np.stack(compass), rate_hz, accel_std=accel_std)
+    # What a standing target's track really has: its filter's response to the detection noise
+    # alone -- no process noise, the target does not move (below the filter's own covariance,
+    # which assumes a target whose velocity wanders with the tracker's acceleration noise).
+    _, standing = steady_track_split(noise, noise, rate_hz, accel_std=accel_std)
     jacobians = np.zeros((len(keys), world.dims))
     if world.dims > 1:
         jacobians[:, 0] = -np.stack(offsets)[:, 1]
         jacobians[:, 1] = np.stack(offsets)[:, 0]
     headings = _rank_one(shared, jacobians)
-    measurements = [
-        RelativeMeasurement(
-            source,
-            target,
-            steady[k] - np.outer(headings[k], headings[k]),
-            offsets[k],
-            config,
-            headings[k],
-        )
-        for k, (source, target, config) in enumerate(keys)
-    ]
+
+    def split(tracks: FloatArray) -> list[RelativeMeasurement]:
+        return [
+            RelativeMeasurement(
+                source,
+                target,
+                tracks[k] - np.outer(headings[k], headings[k]),
+                offsets[k],
+                config,
+                headings[k],
+            )
+            for k, (source, target, config) in enumerate(keys)
+        ]
+
+    measurements = split(standing)
+    kalman = split(steady)
     independent = [
         RelativeMeasurement(source, target, steady[k], offsets[k], config)
         for k, (source, target, config) in enumerate(keys)
     ]
     bound = crlb(measurements, anchor, robots=world.robots)
+    claimed = crlb(kalman, anchor, robots=world.robots)
     before = crlb(independent, anchor, robots=world.robots)
     best = {
         criterion: fused_anchor(measurements, world.robots, criterion=criterion).anchor
@@ -177,6 +195,10 @@ def scenario_bound(
         # The bound of the simulator's model: each robot's compass error one unknown shared by
         # its tracks (docs/fusion.md, "The compass").
         "robots": {r: math.sqrt(float(np.trace(c))) for r, c in sorted(bound.items())},
+        # The same model with the tracks' own (Kalman) covariances, which assume moving
+        # targets: above the error a standing target's track has, so not a bound of a standing
+        # team (the bound before).
+        "robots_kalman": {r: math.sqrt(float(np.trace(c))) for r, c in sorted(claimed.items())},
         # The bound as if every track were independent (the bound before; not a bound of the
         # simulator's compass).
         "robots_independent": {r: math.sqrt(float(np.trace(c))) for r, c in sorted(before.items())},

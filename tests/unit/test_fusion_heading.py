@@ -413,8 +413,11 @@ def test_the_scenario_bound_models_the_compass_and_reduces_to_the_old_one_withou
         exact = scenario_bound(scenario, "5")
     finally:
         bounds.World = original  # type: ignore[misc]
-    for r, value in exact["robots"].items():
+    for r, value in exact["robots_kalman"].items():
         assert value == pytest.approx(exact["robots_independent"][r], rel=1e-12)
+    # The bound of standing targets' tracks is below the one of their filters' covariances.
+    for r, value in result["robots"].items():
+        assert value < result["robots_kalman"][r] or r == "5"
 
 
 def test_a_set_is_checked_once_and_again_when_it_or_the_compass_changes() -> None:
