@@ -16,6 +16,13 @@ of up to a few thousand such terms, their squares and the numeric quantiles of
 :func:`sum_quantile` then stay finite, and the discrete convolution of two empirical components
 is at most ``MAX_SAMPLES ** 2`` points.
 
+The distributions are frozen :class:`msgspec.Struct` records tagged by ``dist``, their fields
+constrained by the same bounds, so that a message decoder
+(:mod:`protocol.messages`) can validate and build them from msgpack in one pass in C -- a
+coordinator decodes some 40,000 of them a second (1000 robots' edges heartbeats). Building one
+in code checks only what :func:`from_dict` checks beyond the bounds (``std >= 0``, ``low <=
+high``, at least one sample), as before.
+
 >>> d = from_dict({"dist": "uniform", "low": 20, "high": 30})
 >>> d.mean(), d.quantile(0.5)
 (25.0, 25.0)
@@ -25,10 +32,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from statistics import NormalDist
-from typing import Any, ClassVar, TypeAlias
+from typing import Annotated, Any, ClassVar, TypeAlias
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 
@@ -111,9 +118,19 @@ def _check_alpha(alpha: float) -> None:
         raise ValueError(f"quantile level must be in [0, 1], got {alpha!r}")
 
 
-@dataclass(frozen=True)
-class Distribution:
-    """Base class of all distributions; subclasses are frozen and hashable."""
+_Parameter: TypeAlias = Annotated[float, msgspec.Meta(ge=-MAX_ABS_PARAMETER, le=MAX_ABS_PARAMETER)]
+"""A parameter as :func:`from_dict` bounds it (enforced by msgspec when decoding only)."""
+_Spread: TypeAlias = Annotated[float, msgspec.Meta(ge=0.0, le=MAX_ABS_PARAMETER)]
+
+
+class Distribution(
+    msgspec.Struct, frozen=True, tag_field="dist", forbid_unknown_fields=True, gc=False
+):
+    """Base class of all distributions; subclasses are frozen and hashable.
+
+    Records of floats only (``gc=False``: they cannot be part of a reference cycle). Their
+    msgspec form is the wire/file form: ``{"dist": <kind>, <fields>}``, nothing else.
+    """
 
     kind: ClassVar[str] = ""
 
@@ -148,11 +165,10 @@ class Distribution:
         return points, np.full(_DISCRETE_POINTS, 1.0 / _DISCRETE_POINTS)
 
 
-@dataclass(frozen=True)
-class Constant(Distribution):
+class Constant(Distribution, frozen=True, tag="constant"):
     """A deterministic value."""
 
-    value: float
+    value: _Parameter
     kind: ClassVar[str] = "constant"
 
     def mean(self) -> float:  # noqa: D102
@@ -178,12 +194,11 @@ class Constant(Distribution):
         return np.array([self.value]), np.array([1.0])
 
 
-@dataclass(frozen=True)
-class Uniform(Distribution):
+class Uniform(Distribution, frozen=True, tag="uniform"):
     """Uniform on ``[low, high]`` (thesis example: perception latency ``U(20, 30)`` ms)."""
 
-    low: float
-    high: float
+    low: _Parameter
+    high: _Parameter
     kind: ClassVar[str] = "uniform"
 
     def __post_init__(self) -> None:
@@ -210,12 +225,11 @@ class Uniform(Distribution):
         return {"dist": self.kind, "low": self.low, "high": self.high}
 
 
-@dataclass(frozen=True)
-class Normal(Distribution):
+class Normal(Distribution, frozen=True, tag="normal"):
     """Normal ``N(mean, std**2)``; ``std == 0`` is allowed and behaves as a constant."""
 
-    mu: float
-    sigma: float
+    mu: _Parameter = msgspec.field(name="mean")
+    sigma: _Spread = msgspec.field(name="std")
     kind: ClassVar[str] = "normal"
 
     def __post_init__(self) -> None:
@@ -246,11 +260,10 @@ class Normal(Distribution):
         return {"dist": self.kind, "mean": self.mu, "std": self.sigma}
 
 
-@dataclass(frozen=True)
-class Empirical(Distribution):
+class Empirical(Distribution, frozen=True, tag="empirical"):
     """Explicit distribution: equally likely samples (for example from calibration runs)."""
 
-    samples: tuple[float, ...]
+    samples: Annotated[tuple[_Parameter, ...], msgspec.Meta(min_length=1, max_length=MAX_SAMPLES)]
     kind: ClassVar[str] = "empirical"
 
     def __post_init__(self) -> None:

@@ -40,10 +40,11 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal, TypeAlias, TypeVar
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, TypeAlias, TypeVar
 
 import msgpack
+import msgspec
 import numpy as np
 
 from protocol.distributions import (
@@ -51,6 +52,7 @@ from protocol.distributions import (
     Constant,
     Distribution,
     DistributionError,
+    Empirical,
     Normal,
     Uniform,
     from_dict,
@@ -371,8 +373,7 @@ def _stamp(value: Any, where: str, remote: bool) -> float:
 def _construct(cls: type[_M], **fields: Any) -> _M:
     """Build a frozen message from already validated fields (no second validation pass)."""
     obj = object.__new__(cls)
-    for name, value in fields.items():
-        object.__setattr__(obj, name, value)
+    obj.__dict__.update(fields)  # what the frozen dataclass's __init__ stores, in one call
     return obj
 
 
@@ -513,15 +514,39 @@ class Detections(Message):
         )
 
 
-@dataclass(frozen=True)
-class EdgeReport:
-    """One outgoing monitoring edge: this robot can sense ``target`` with ``config``."""
+# The wire types of an edge's fields, as msgspec checks them while decoding an edges message in
+# one pass (``_decode_edges`` below). Type checkers see the maps as what they are to the code
+# (names to any :class:`Distribution`); msgspec needs the tagged union of the concrete kinds.
+_WireId: TypeAlias = Annotated[str, msgspec.Meta(max_length=MAX_ID_BYTES)]
+_WireName: TypeAlias = Annotated[str, msgspec.Meta(max_length=MAX_NAME_BYTES)]
+_WireCounter: TypeAlias = Annotated[int, msgspec.Meta(ge=0, le=MAX_COUNTER)]
+if TYPE_CHECKING:
+    _WireError: TypeAlias = Mapping[str, Distribution]
+    _WireCost: TypeAlias = Mapping[str, Distribution]
+else:
+    _WireError = Annotated[
+        dict[_WireName, Constant | Uniform | Normal | Empirical],
+        msgspec.Meta(min_length=1, max_length=MAX_COMPONENTS),
+    ]
+    _WireCost = Annotated[
+        dict[_WireName, Constant | Uniform | Normal | Empirical],
+        msgspec.Meta(max_length=MAX_COMPONENTS),
+    ]
 
-    target: str
-    config: str
-    error: Mapping[str, Distribution]
-    cost: Mapping[str, Distribution] = field(default_factory=dict)
-    distance_m: float | None = None
+
+class EdgeReport(msgspec.Struct, frozen=True):
+    """One outgoing monitoring edge: this robot can sense ``target`` with ``config``.
+
+    A frozen record (a :class:`msgspec.Struct`, so that an edges message decodes into it
+    directly); built in code it checks nothing, as a dataclass would: an :class:`Edges` message
+    holding it does.
+    """
+
+    target: _WireId
+    config: _WireName
+    error: _WireError
+    cost: _WireCost = msgspec.field(default_factory=dict)
+    distance_m: Annotated[float, msgspec.Meta(ge=0.0, le=MAX_DISTANCE_M)] | None = None
     target_kind: TargetKind = "robot"
 
     def to_wire(self) -> dict[str, Any]:  # noqa: D102
@@ -574,11 +599,7 @@ _new = object.__new__
 
 
 def _plain_distributions(value: Any, at_least: int) -> dict[str, Distribution] | None:
-    """A map of parametric distributions with plain, in-range fields, else ``None``.
-
-    The frozen distributions are built by writing their ``__dict__`` (what the checked path's
-    constructors store, without a second check): about half the cost of ``Normal(mu, sigma)``.
-    """
+    """A map of parametric distributions with plain, in-range fields, else ``None``."""
     if type(value) is not dict or not at_least <= len(value) <= MAX_COMPONENTS:
         return None
     out: dict[str, Distribution] = {}
@@ -605,9 +626,7 @@ def _plain_distributions(value: Any, at_least: int) -> dict[str, Distribution] |
                 and 0 <= b <= bound
             ):
                 return None
-            distribution = _new(Normal)
-            fields = distribution.__dict__
-            fields["mu"], fields["sigma"] = float(a), float(b)
+            distribution = Normal(float(a), float(b))
         elif kind == "uniform":  # low <= high
             a, b = spec.get("low"), spec.get("high")
             ta, tb = type(a), type(b)
@@ -618,16 +637,13 @@ def _plain_distributions(value: Any, at_least: int) -> dict[str, Distribution] |
                 and -bound <= a <= b <= bound
             ):
                 return None
-            distribution = _new(Uniform)
-            fields = distribution.__dict__
-            fields["low"], fields["high"] = float(a), float(b)
+            distribution = Uniform(float(a), float(b))
         elif kind == "constant":
             a = spec.get("value")
             ta = type(a)
             if not (len(spec) == 2 and (ta is float or ta is int) and -bound <= a <= bound):
                 return None
-            distribution = _new(Constant)
-            distribution.__dict__["value"] = float(a)
+            distribution = Constant(float(a))
         else:  # empirical, unknown, or not a string: the checked path
             return None
         out[name] = distribution
@@ -664,23 +680,15 @@ def _plain_edge(item: Any) -> EdgeReport | None:
         ):
             return None
         distance = float(distance)
-    target_kind = item.get("target_kind", "robot")
-    if target_kind == "robot":
+    raw_kind = item.get("target_kind", "robot")
+    target_kind: TargetKind
+    if raw_kind == "robot":
         target_kind = "robot"
-    elif target_kind == "landmark":
+    elif raw_kind == "landmark":
         target_kind = "landmark"
     else:
         return None
-    edge = _new(EdgeReport)
-    edge.__dict__.update(
-        target=target,
-        config=config,
-        error=error,
-        cost=cost,
-        distance_m=distance,
-        target_kind=target_kind,
-    )
-    return edge
+    return EdgeReport(target, config, error, cost, distance, target_kind)
 
 
 @dataclass(frozen=True)
@@ -732,6 +740,78 @@ class Edges(Message):
             seen.add((edge.target, edge.config))
         term = _integer(body.get("term", 0), f"{k}.term", remote, low=0, high=MAX_TERM)
         return _construct(cls, robot=robot, stamp=stamp, seq=seq, edges=edges, term=term)
+
+
+# -- decoding an edges message in one pass (msgspec) ------------------------------------------
+#
+# What a coordinator does with every robot's heartbeat (1000 robots at 1 Hz). The wire schema
+# below states the checked path's types and bounds; msgspec checks them in C while it decodes,
+# building the distributions themselves (protocol.distributions: tagged, constrained structs).
+# What the schema cannot say is checked after it: ids are valid key chunks, names are ASCII (so
+# their length is their size in UTF-8), no self-edge, no duplicate pair. Anything it declines --
+# whatever msgspec rejects, a non-ASCII name, a payload large enough for the re-encoding check
+# -- goes to the checked path (msgpack, then Edges.from_body), which gives the verdict and its
+# message as before. ``tests/unit/test_messages_edges_decoder.py`` checks that both paths agree
+# on valid and hostile payloads.
+
+
+class _WireEdges(msgspec.Struct):
+    robot: _WireId
+    stamp: Annotated[float, msgspec.Meta(ge=-MAX_ABS_STAMP_S, le=MAX_ABS_STAMP_S)]
+    seq: _WireCounter
+    edges: Annotated[list[EdgeReport], msgspec.Meta(max_length=MAX_EDGES)]
+    term: _WireCounter = 0
+
+
+class _WireEdgesEnvelope(msgspec.Struct):
+    v: Literal[1]  # VERSION: the integer (msgspec takes no bool or float for it)
+    kind: Literal["edges"]
+    body: _WireEdges
+
+
+_EDGES_DECODER = msgspec.msgpack.Decoder(_WireEdgesEnvelope)
+
+
+def _valid_ascii_ids(ids: Sequence[str]) -> bool:
+    r"""Whether each of ``ids`` is an ASCII id (:func:`~protocol.keys.is_valid_chunk`), in bulk.
+
+    One check of their concatenation finds any forbidden character; ``"\x00"`` (itself
+    forbidden) marks where each id starts, to find an empty one or one starting with ``@``.
+    ASCII, and at most :data:`MAX_ID_BYTES` characters (the schema's bound), is at most that
+    many bytes of UTF-8.
+    """
+    if not ids:
+        return True
+    joined = "".join(ids)
+    marked = "\x00" + "\x00".join(ids)
+    return (
+        joined.isascii()
+        and is_valid_chunk(joined)
+        and "\x00@" not in marked
+        and "\x00\x00" not in marked
+        and not marked.endswith("\x00")
+    )
+
+
+def _decode_edges(payload: bytes) -> Edges | None:
+    """The edges message in ``payload`` if the one-pass decoder accepts it, else ``None``."""
+    try:
+        body = _EDGES_DECODER.decode(payload).body
+    except Exception:  # a validation error, malformed msgpack, too deep: the checked path says
+        return None
+    robot, edges = body.robot, body.edges
+    targets = [edge.target for edge in edges]
+    names = [name for edge in edges for name in (edge.config, *edge.error, *edge.cost)]
+    if (
+        robot in targets  # an edge to itself
+        or len({(edge.target, edge.config) for edge in edges}) != len(edges)  # a duplicate
+        or not _valid_ascii_ids([robot, *targets])
+        or not "".join(names).isascii()
+    ):
+        return None
+    return _construct(
+        Edges, robot=robot, stamp=body.stamp, seq=body.seq, edges=tuple(edges), term=body.term
+    )
 
 
 @dataclass(frozen=True)
@@ -1096,6 +1176,10 @@ def decode(payload: bytes, *, expected: str | None = None) -> Message:
         raise RemoteProtocolError(
             f"payload: {len(payload)} bytes exceed the limit of {MAX_PAYLOAD_BYTES}"
         )
+    if expected == "edges" and len(payload) <= _REENCODE_CHECK_BYTES:
+        fast = _decode_edges(payload)  # the common case in one pass; else the checked path
+        if fast is not None:
+            return fast
     try:
         envelope = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as err:  # msgpack raises several unrelated types for garbage

@@ -149,8 +149,12 @@ def same_values(a: Any, b: Any) -> bool:
         return math.copysign(1.0, a) == math.copysign(1.0, b) and a == b
     if isinstance(a, dict):
         return list(a) == list(b) and all(same_values(a[k], b[k]) for k in a)
-    if hasattr(a, "__dataclass_fields__"):
-        return all(same_values(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__)
+    if isinstance(a, tuple | list):
+        return len(a) == len(b) and all(same_values(x, y) for x, y in zip(a, b, strict=True))
+    # Records: dataclasses (messages) and msgspec structs (edge reports, distributions).
+    fields = getattr(a, "__dataclass_fields__", None) or getattr(a, "__struct_fields__", None)
+    if fields is not None:
+        return all(same_values(getattr(a, f), getattr(b, f)) for f in fields)
     return bool(a == b)
 
 
