@@ -180,6 +180,26 @@ _Structure = tuple[frozenset[str], dict[str, frozenset[tuple[str, str]]]]
 _Weights = dict[tuple[str, str, str], tuple[float, float] | None]
 
 
+# Per edge of _Weights: (weight, its drift tolerance, tiebreak, its tolerance), or None.
+_DriftBands = dict[tuple[str, str, str], tuple[float, float, float, float] | None]
+_UNSEEN = (math.nan, math.nan, math.nan, math.nan)  # an edge the last recomputation did not see
+
+
+def _drift_bands(weights: _Weights, threshold: float) -> _DriftBands:
+    """Each weight and tiebreak with the change that counts as drift (``_drifted``'s rule)."""
+    return {
+        key: None
+        if folded is None
+        else (
+            folded[0],
+            threshold * max(abs(folded[0]), 1e-9),
+            folded[1],
+            threshold * max(abs(folded[1]), 1e-9),
+        )
+        for key, folded in weights.items()
+    }
+
+
 def _elapsed(now: float, since: float, interval: float) -> bool:
     """Whether ``interval`` has passed since ``since`` (a start in the future counts as passed)."""
     return now - since >= interval or now < since
@@ -214,16 +234,24 @@ class CoordinatorCore:
         self.current: ControlGraphMessage | None = None
         self.result: ControlGraph | None = None
         self.snapshot: bytes | None = None  # what the queryable serves (read from Zenoh threads)
+        self._encoded: tuple[ControlGraphMessage, bytes] | None = None  # current, as published
         self._structure: _Structure | None = None  # as of the last recomputation
         self._pairs_members: frozenset[str] | None = None  # the members _pairs_of is for
         self._pairs_of: dict[str, frozenset[tuple[str, str]]] = {}  # valid pairs, per robot
         self._differs: set[str] = set()  # robots whose pairs differ from _structure's
         self._weights: _Weights = {}
+        self._drift_bands: _DriftBands = {}  # the same edges: each weight with its tolerance
         self._dirty_since: float | None = None
         self._first_dirty = 0.0
         self._last_announce = -math.inf
         self.recomputations = 0
         self._force_epoch = False
+        # The drift check folds a report inline when the rule is the neutral sum of error means.
+        self._inline_fold = (
+            config.policy.kind == "neutral"
+            and not config.bounds
+            and config.objective.kind in ("error", "hops")
+        )
 
     # -- entry point ------------------------------------------------------------------------
     def handle(self, event: CoordinatorEvent) -> list[Publish | LogLine]:
@@ -503,9 +531,7 @@ class CoordinatorCore:
         self._update_structure(sender)
         if not self.elected:
             return
-        if self._structure_changed() or (
-            sender is not None and self._drifted(self._current_weights(sender))
-        ):
+        if self._structure_changed() or (sender is not None and self._sender_drifted(sender)):
             self._mark(now)
 
     def _pairs(self, robot: str) -> frozenset[tuple[str, str]]:
@@ -590,6 +616,52 @@ class CoordinatorCore:
         except FoldError:
             return False
 
+    def _sender_drifted(self, robot: str) -> bool:
+        """:meth:`_drifted` of ``robot``'s edges (the sender's), without building G_K edges.
+
+        Under the neutral policy without bounds and the ``error`` or ``hops`` objective (the
+        default), an edge's folded error is the exact sum of its error components' means
+        (:func:`~coordinator.folding.edge_weights`; ``math.fsum`` is exact, so the order of the
+        components does not matter), computed here from the report itself and compared as it
+        is computed. Any other configuration takes the general rule. Every heartbeat of every
+        robot comes through here (``tests/unit/test_ingest_drift.py``: the same verdicts).
+        """
+        if not self._inline_fold:
+            return self._drifted(self._current_weights(robot))
+        members = self._members
+        message = self.edges.get(robot)
+        if message is None or robot not in members:
+            return False
+        bands = self._drift_bands
+        hops = self.config.objective.kind == "hops"
+        fsum, inf = math.fsum, math.inf
+        for edge in message.edges:
+            if edge.target_kind != "landmark" and edge.target not in members:
+                continue
+            old = bands.get((robot, edge.target, edge.config), _UNSEEN)
+            if old is _UNSEEN:
+                continue  # new since the last recomputation: a change of structure, not drift
+            error = edge.error
+            total = fsum([component.mean() for component in error.values()]) if error else -1.0
+            if not 0.0 <= total < inf:  # no components, negative, infinite or NaN: unfoldable
+                if old is not None:
+                    return True
+                continue
+            if old is None:
+                return True
+            # _drifted's comparisons, term by term (its tolerances computed at the recomputation):
+            # the new weight and tiebreak are (1, total) for hops, else (total, 0).
+            weight, weight_tolerance, tiebreak, tiebreak_tolerance = old
+            if hops:
+                if (
+                    abs(1.0 - weight) > weight_tolerance
+                    or abs(total - tiebreak) > tiebreak_tolerance
+                ):
+                    return True
+            elif abs(total - weight) > weight_tolerance or abs(tiebreak) > tiebreak_tolerance:
+                return True
+        return False
+
     def _drifted(self, weights: _Weights) -> bool:
         """Whether an edge's weight drifted since the last recomputation.
 
@@ -671,6 +743,7 @@ class CoordinatorCore:
         self._structure = (self._members, dict(self._pairs_of))
         self._differs = set()
         self._weights = self._current_weights()
+        self._drift_bands = _drift_bands(self._weights, self.config.drift_threshold)
         if not self._members:
             return
         self.recomputations += 1
@@ -812,7 +885,9 @@ class CoordinatorCore:
 
     def _announce(self, now: float, out: list[Publish | LogLine]) -> None:
         assert self.current is not None
-        payload = encode(self.current)
+        if self._encoded is None or self._encoded[0] is not self.current:
+            self._encoded = (self.current, encode(self.current))  # re-announcements reuse it
+        payload = self._encoded[1]
         self.snapshot = payload
         self._last_announce = now
         out.append(Publish(self._key, payload))
