@@ -370,3 +370,15 @@ def test_the_run_header_names_every_per_stream_failure_rate() -> None:
         "perception: gross marker-detection failures, rate 0 per detection "
         "(2->1 0.02, 3->2 0.01), 0.1-0.5 m for 1 s"
     )
+
+
+def test_the_documented_scenario_files_load() -> None:
+    from pathlib import Path
+
+    files = sorted((Path(__file__).parents[2] / "docs" / "scenarios").glob("*.json"))
+    assert files
+    for path in files:
+        scenario = load_scenario(str(path))
+        assert scenario.team.graph.robots, path
+    pairs = load_scenario(str(files[0])).data["sim"]["perception"]["gross_failures"]["pairs"]
+    assert pairs == {"2->1": 0.01, "3->2": 0.01}
