@@ -442,6 +442,18 @@ def _validated_by_source(
 
     Also the offsets and covariances of the well-formed ones, stacked in their order.
     """
+    keys, bad, offsets, covs = _checked(sets, dims, limit)
+    out = [
+        RelativeMeasurement(source, target, covs[k], offsets[k], config)
+        for k, (source, target, config) in enumerate(keys)
+    ]
+    return out, bad, offsets, covs
+
+
+def _checked(
+    sets: Iterable[tuple[str, Iterable[Measurement]]], dims: int, limit: int = MAX_EDGES
+) -> tuple[list[tuple[str, str, str]], dict[str, int], FloatArray, FloatArray]:
+    """:func:`_validated_by_source` as ``(source, target, config)`` keys and stacked arrays."""
     shaped: list[tuple[str, Measurement]] = []
     offsets: list[FloatArray] = []
     covs: list[FloatArray] = []
@@ -493,9 +505,7 @@ def _validated_by_source(
     out = []
     for k, (source, m) in enumerate(shaped):
         if ok[k]:
-            out.append(
-                RelativeMeasurement(source, m.target, cov_array[k], offset_array[k], m.config)
-            )
+            out.append((source, m.target, m.config))
         else:
             bad[source] += 1
     good = np.asarray(ok, dtype=bool)
@@ -597,16 +607,14 @@ class FusionNode:
             cached = prepared.get(robot)
             if cached is None or cached[0] is not message or cached[1] != sigma:
                 fresh.append((robot, message.measurements))
-        checked, bad, offsets, covariances = _validated_by_source(fresh, self.dims)
+        keys, bad, offsets, covariances = _checked(fresh, self.dims)
         # what we publish: our tracks as they are (the split is every receiver's own model)
         published = [
-            Measurement(m.target, m.config, np.asarray(m.offset), m.covariance)
-            for m in checked
-            if m.source == self.robot_id
+            Measurement(target, config, offsets[k], covariances[k])
+            for k, (source, target, config) in enumerate(keys)
+            if source == self.robot_id
         ]
-        headings = np.zeros(offsets.shape)
-        if sigma > 0 and checked:
-            checked, headings = self._with_headings(checked, sigma, offsets, covariances)
+        checked, headings = self._model(keys, offsets, covariances, sigma)
         by_source: dict[str, list[RelativeMeasurement]] = {source: [] for source, _ in fresh}
         for m in checked:
             by_source[m.source].append(m)
@@ -664,17 +672,25 @@ class FusionNode:
             dropped=dropped,
         )
 
-    def _with_headings(
+    def _model(
         self,
-        measurements: list[RelativeMeasurement],
-        heading_std_rad: float,
+        keys: list[tuple[str, str, str]],
         offsets: FloatArray,
         covs: FloatArray,
+        heading_std_rad: float,
     ) -> tuple[list[RelativeMeasurement], FloatArray]:
-        """The measurements with their share of their robot's compass error (the model).
+        """Checked measurements (keys, stacked offsets and covariances) as the solve's model.
 
-        ``offsets`` and ``covs`` are theirs, stacked; also returns the heading vectors so.
+        With compass noise each one gets its share of its robot's compass error
+        (:func:`heading_terms`); also returns the heading vectors, stacked (zeros: none).
         """
+        headings = np.zeros(offsets.shape)
+        if heading_std_rad <= 0 or not keys:
+            model = [
+                RelativeMeasurement(source, target, covs[k], offsets[k], config)
+                for k, (source, target, config) in enumerate(keys)
+            ]
+            return model, headings
         noise, headings = heading_terms(
             offsets,
             covs,
@@ -684,12 +700,13 @@ class FusionNode:
         )
         # A zero heading vector (a zero offset) is no heading at all.
         live = np.any(headings != 0.0, axis=1).tolist()
-        return [
+        model = [
             RelativeMeasurement(
-                m.source, m.target, noise[k], m.offset, m.config, headings[k] if live[k] else None
+                source, target, noise[k], offsets[k], config, headings[k] if live[k] else None
             )
-            for k, m in enumerate(measurements)
-        ], headings
+            for k, (source, target, config) in enumerate(keys)
+        ]
+        return model, headings
 
     def _solve(
         self,
@@ -845,11 +862,15 @@ class FusionNode:
             return None
         if len(blocks) != len(linear.blocks):
             return None
-        for new, old in zip(blocks, linear.blocks, strict=True):
-            if new is old:
-                continue
-            if new.keys != old.keys or new.moved(old, linear.tolerance):
-                return None
+        changed = [
+            (new, old) for new, old in zip(blocks, linear.blocks, strict=True) if new is not old
+        ]
+        if any(new.keys != old.keys for new, old in changed):
+            return None
+        if changed and _Block.moved(
+            [new for new, _ in changed], [old for _, old in changed], linear.tolerance
+        ):
+            return None
         offsets = np.concatenate([block.offsets for block in blocks])[linear.used]
         rhs = np.einsum("mkj,mj->mk", linear.gain, offsets)
         b = np.bincount(linear.rows.ravel(), rhs.ravel(), minlength=linear.size + 1)
@@ -910,17 +931,22 @@ class _Block:
             start = end
         return out
 
-    def moved(self, old: _Block, tolerance: float) -> bool:
-        """Whether these measurements' model is beyond ``tolerance`` of ``old``'s (same keys).
+    @staticmethod
+    def moved(new: list[_Block], old: list[_Block], tolerance: float) -> bool:
+        """Whether any block of ``new`` is beyond ``tolerance`` of its ``old`` one (same keys).
 
         A track covariance that changed by more than ``tolerance`` relative (Frobenius), or a
         heading vector by more than ``tolerance`` of the track's standard deviation scale.
         """
-        if not self.keys:
+        before = np.concatenate([block.marginal for block in old])
+        if not len(before):
             return False
-        scale = np.linalg.norm(old.marginal, axis=(1, 2))
-        change = np.linalg.norm(self.marginal - old.marginal, axis=(1, 2)) / scale
-        turn = np.linalg.norm(self.heading - old.heading, axis=1) / np.sqrt(scale)
+        after = np.concatenate([block.marginal for block in new])
+        turned = np.concatenate([block.heading for block in new])
+        turned -= np.concatenate([block.heading for block in old])
+        scale = np.linalg.norm(before, axis=(1, 2))
+        change = np.linalg.norm(after - before, axis=(1, 2)) / scale
+        turn = np.linalg.norm(turned, axis=1) / np.sqrt(scale)
         return bool(np.max(change) > tolerance or np.max(turn) > tolerance)
 
 
