@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, TypeAlias, TypeVar
 
@@ -412,17 +412,66 @@ class Message:
         raise NotImplementedError
 
 
-@dataclass(frozen=True)
-class Detection:
-    """One sensed target in the robot's body frame (x forward, y left, z up; metres)."""
+# The wire types of a detection's and an edge's fields, as msgspec checks them while decoding a
+# detections or edges message in one pass (``_decode_detections``, ``_decode_edges`` below).
+# Type checkers see them as what they are to the code (a map of names to any
+# :class:`Distribution`, a vector, a matrix); msgspec needs the tagged union of the concrete
+# kinds, and the bounds.
+_WireId: TypeAlias = Annotated[str, msgspec.Meta(max_length=MAX_ID_BYTES)]
+_WireName: TypeAlias = Annotated[str, msgspec.Meta(max_length=MAX_NAME_BYTES)]
+_WireCounter: TypeAlias = Annotated[int, msgspec.Meta(ge=0, le=MAX_COUNTER)]
+_WireStamp: TypeAlias = Annotated[float, msgspec.Meta(ge=-MAX_ABS_STAMP_S, le=MAX_ABS_STAMP_S)]
+if TYPE_CHECKING:
+    _WireError: TypeAlias = Mapping[str, Distribution]
+    _WireCost: TypeAlias = Mapping[str, Distribution]
+    _WirePosition: TypeAlias = Vector
+    _WireCovariance: TypeAlias = Matrix
+else:
+    _WireError = Annotated[
+        dict[_WireName, Constant | Uniform | Normal | Empirical],
+        msgspec.Meta(min_length=1, max_length=MAX_COMPONENTS),
+    ]
+    _WireCost = Annotated[
+        dict[_WireName, Constant | Uniform | Normal | Empirical],
+        msgspec.Meta(max_length=MAX_COMPONENTS),
+    ]
+    _WirePosition = Annotated[
+        tuple[
+            Annotated[float, msgspec.Meta(ge=-MAX_ABS_COORDINATE_M, le=MAX_ABS_COORDINATE_M)], ...
+        ],
+        msgspec.Meta(min_length=1, max_length=3),
+    ]
+    _WireCovariance = Annotated[
+        tuple[
+            Annotated[
+                tuple[
+                    Annotated[
+                        float, msgspec.Meta(ge=-MAX_ABS_COVARIANCE_M2, le=MAX_ABS_COVARIANCE_M2)
+                    ],
+                    ...,
+                ],
+                msgspec.Meta(min_length=1, max_length=3),
+            ],
+            ...,
+        ],
+        msgspec.Meta(min_length=1, max_length=3),
+    ]
 
-    target: str
-    config: str
-    position: Vector
-    covariance: Matrix
-    stamp: float
-    error: Mapping[str, Distribution] | None = None
-    cost: Mapping[str, Distribution] | None = None
+
+class Detection(msgspec.Struct, frozen=True):
+    """One sensed target in the robot's body frame (x forward, y left, z up; metres).
+
+    A frozen record (a :class:`msgspec.Struct`, so that a detections message decodes into it
+    directly); built in code it checks nothing: a :class:`Detections` message holding it does.
+    """
+
+    target: _WireId
+    config: _WireName
+    position: _WirePosition
+    covariance: _WireCovariance
+    stamp: _WireStamp
+    error: _WireCost | None = None
+    cost: _WireCost | None = None
     target_kind: TargetKind = "robot"
 
     def to_wire(self) -> dict[str, Any]:  # noqa: D102
@@ -512,26 +561,6 @@ class Detections(Message):
             detections=detections,
             yaw_std_rad=yaw_std,
         )
-
-
-# The wire types of an edge's fields, as msgspec checks them while decoding an edges message in
-# one pass (``_decode_edges`` below). Type checkers see the maps as what they are to the code
-# (names to any :class:`Distribution`); msgspec needs the tagged union of the concrete kinds.
-_WireId: TypeAlias = Annotated[str, msgspec.Meta(max_length=MAX_ID_BYTES)]
-_WireName: TypeAlias = Annotated[str, msgspec.Meta(max_length=MAX_NAME_BYTES)]
-_WireCounter: TypeAlias = Annotated[int, msgspec.Meta(ge=0, le=MAX_COUNTER)]
-if TYPE_CHECKING:
-    _WireError: TypeAlias = Mapping[str, Distribution]
-    _WireCost: TypeAlias = Mapping[str, Distribution]
-else:
-    _WireError = Annotated[
-        dict[_WireName, Constant | Uniform | Normal | Empirical],
-        msgspec.Meta(min_length=1, max_length=MAX_COMPONENTS),
-    ]
-    _WireCost = Annotated[
-        dict[_WireName, Constant | Uniform | Normal | Empirical],
-        msgspec.Meta(max_length=MAX_COMPONENTS),
-    ]
 
 
 class EdgeReport(msgspec.Struct, frozen=True):
@@ -812,6 +841,114 @@ def _decode_edges(payload: bytes) -> Edges | None:
     return _construct(
         Edges, robot=robot, stamp=body.stamp, seq=body.seq, edges=tuple(edges), term=body.term
     )
+
+
+# -- decoding a detections message in one pass (msgspec) -------------------------------------
+#
+# What every agent does ten times a second. As for edges: the schema (``Detection``'s fields,
+# the body below) is checked by msgspec while it decodes; ids, ASCII names and each covariance's
+# shape, symmetry, variances and positive semi-definiteness after it (the smallest eigenvalue of
+# a 2x2 matrix in closed form, those of a message's 3x3 matrices in one call). One near the
+# checked path's limit is left to it (``_PSD_MARGIN``), so that rounding cannot make the paths
+# differ.
+# ``tests/unit/test_messages_detections_decoder.py`` checks both paths agree.
+
+
+class _WireDetections(msgspec.Struct):
+    robot: _WireId
+    stamp: _WireStamp
+    yaw_rad: Annotated[float, msgspec.Meta(ge=-MAX_ABS_ANGLE_RAD, le=MAX_ABS_ANGLE_RAD)]
+    detections: Annotated[list[Detection], msgspec.Meta(max_length=MAX_DETECTIONS)]
+    yaw_std_rad: Annotated[float, msgspec.Meta(ge=0.0, le=MAX_ANGLE_STD_RAD)] = 0.0
+
+
+class _WireDetectionsEnvelope(msgspec.Struct):
+    v: Literal[1]  # VERSION: the integer (msgspec takes no bool or float for it)
+    kind: Literal["detections"]
+    body: _WireDetections
+
+
+_DETECTIONS_DECODER = msgspec.msgpack.Decoder(_WireDetectionsEnvelope)
+
+_PSD_MARGIN = 0.5
+"""The one-pass decoder takes a covariance whose smallest eigenvalue is no lower than this
+fraction of the checked path's limit (``-COVARIANCE_PSD_RTOL * max|cov|``): computed in closed
+form, or for a stack of matrices, it differs from the checked path's by rounding (a few 1e-16 of
+the scale), a million times less than the margin."""
+
+
+def _plain_covariances(detections: Sequence[Detection]) -> bool:
+    """Whether every detection's covariance is one :func:`_covariance` accepts (else unsure)."""
+    stacks: dict[int, list[Matrix]] = {}
+    isclose = math.isclose
+    for detection in detections:
+        size, covariance = len(detection.position), detection.covariance
+        if len(covariance) != size:
+            return False
+        for i, row in enumerate(covariance):
+            if len(row) != size or row[i] < 0:
+                return False
+            for j in range(i):
+                if not isclose(
+                    row[j],
+                    covariance[j][i],
+                    rel_tol=COVARIANCE_SYMMETRY_RTOL,
+                    abs_tol=COVARIANCE_SYMMETRY_ATOL,
+                ):
+                    return False
+        if size == 2:
+            # The smallest eigenvalue of the symmetric part in closed form: within a few
+            # rounding errors of the scale of what the checked path's eigvalsh gives.
+            (a, b), (b2, c) = covariance
+            off = 0.5 * (b + b2)
+            smallest = 0.5 * (a + c) - math.sqrt((0.5 * (a - c)) ** 2 + off * off)
+            limit = COVARIANCE_PSD_RTOL * max(a, c, abs(b), abs(b2))  # a, c >= 0
+            if smallest < -_PSD_MARGIN * limit:
+                return False
+        elif size == 3:
+            stacks.setdefault(size, []).append(covariance)
+    for matrices in stacks.values():
+        stack = np.array(matrices, dtype=np.float64)
+        scale = np.max(np.abs(stack), axis=(1, 2))
+        lowest = np.linalg.eigvalsh(0.5 * (stack + stack.transpose(0, 2, 1)))[:, 0]
+        if not bool(np.all(lowest >= -_PSD_MARGIN * COVARIANCE_PSD_RTOL * scale)):
+            return False
+    return True
+
+
+def _decode_detections(payload: bytes) -> Detections | None:
+    """The detections message in ``payload`` if the one-pass decoder accepts it, else ``None``."""
+    try:
+        body = _DETECTIONS_DECODER.decode(payload).body
+    except Exception:  # a validation error, malformed msgpack, too deep: the checked path says
+        return None
+    detections = body.detections
+    names = [
+        name
+        for detection in detections
+        for name in (detection.config, *(detection.error or ()), *(detection.cost or ()))
+    ]
+    if (
+        not _valid_ascii_ids([body.robot, *[detection.target for detection in detections]])
+        or not "".join(names).isascii()
+        or not _plain_covariances(detections)
+    ):
+        return None
+    return _construct(
+        Detections,
+        robot=body.robot,
+        stamp=body.stamp,
+        yaw_rad=body.yaw_rad,
+        detections=tuple(detections),
+        yaw_std_rad=body.yaw_std_rad,
+    )
+
+
+_ONE_PASS: dict[str, Callable[[bytes], Message | None]] = {
+    "edges": _decode_edges,
+    "detections": _decode_detections,
+}
+"""The kinds decoded in one pass first (the checked path decides whatever they decline)."""
 
 
 @dataclass(frozen=True)
@@ -1176,8 +1313,9 @@ def decode(payload: bytes, *, expected: str | None = None) -> Message:
         raise RemoteProtocolError(
             f"payload: {len(payload)} bytes exceed the limit of {MAX_PAYLOAD_BYTES}"
         )
-    if expected == "edges" and len(payload) <= _REENCODE_CHECK_BYTES:
-        fast = _decode_edges(payload)  # the common case in one pass; else the checked path
+    one_pass = _ONE_PASS.get(expected) if expected is not None else None
+    if one_pass is not None and len(payload) <= _REENCODE_CHECK_BYTES:
+        fast = one_pass(payload)  # the common case in one pass; else the checked path
         if fast is not None:
             return fast
     try:
