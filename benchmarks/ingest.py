@@ -13,12 +13,13 @@ is measured (``time.process_time``, this process).
 
 Three paths over the same payloads, each once per recorded second:
 
-- ``decode``: :func:`protocol.inbound.decode_on_key` -- msgpack, validation of every field and
-  distribution, the key/body check (what every receiver runs);
+- ``decode``: :func:`protocol.inbound.decode_on_key` -- validation of every field and
+  distribution while decoding (msgspec, in one pass; the checked path for anything it
+  declines), the key/body check (what every receiver runs);
 - ``core``: :class:`coordinator.core.CoordinatorCore` fed the decoded messages as
   ``EdgesReceived`` events (elected, every robot live, a 10 Hz ``Tick`` as the runtime sends),
   after the team's first graph is computed: what the sans-IO core costs per heartbeat;
-- ``baseline``: ``msgpack.unpackb`` alone, the irreducible decoding.
+- ``baseline``: ``msgpack.unpackb`` alone: decoding to plain maps and lists, no validation.
 
 Prints the CPU fraction of each (CPU seconds per second of traffic) and the ratio of decode +
 core to the 10 % target.

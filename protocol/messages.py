@@ -1303,6 +1303,10 @@ def decode(payload: bytes, *, expected: str | None = None) -> Message:
     Whatever the bytes, the only exception is :class:`RemoteProtocolError`, and a message that
     is returned can be encoded again (:func:`encode`) to a payload that decodes equal.
 
+    An ``expected`` edges or detections message (a coordinator's and an agent's steady traffic)
+    is first decoded in one pass, validated by msgspec as it is read; whatever that declines
+    is decided by the checked path below, with its messages.
+
     Raises
     ------
     RemoteProtocolError
