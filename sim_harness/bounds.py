@@ -28,10 +28,17 @@ import numpy.typing as npt
 
 from agent.tracking import DEFAULT_ACCEL_STD, rotate_to_north
 from coordinator.crlb import RelativeMeasurement, crlb, fused_anchor
+from coordinator.sensors import SENSORS, SensorModel
 from sim_harness.scenarios import Scenario
 from sim_harness.world import World, body_offset
 
-__all__ = ["scenario_bound", "steady_track_covariances", "steady_track_split"]
+__all__ = [
+    "information_of_biased_range",
+    "range_bias_slope",
+    "scenario_bound",
+    "steady_track_covariances",
+    "steady_track_split",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -103,6 +110,37 @@ def steady_track_split(
     )
 
 
+def range_bias_slope(model: SensorModel, distance_m: float, factor: float = 1.0) -> float:
+    """``d bias / d distance`` of ``model``'s range bias at ``distance_m`` (central difference)."""
+    step = 1e-4
+    ahead = model.range_bias_m(distance_m + step)
+    behind = model.range_bias_m(max(distance_m - step, 0.0))
+    return factor * (ahead - behind) / (distance_m + step - max(distance_m - step, 0.0))
+
+
+def information_of_biased_range(
+    covariance: FloatArray, offset: FloatArray, model: SensorModel, factor: float = 1.0
+) -> FloatArray:
+    """A detection's covariance as the information it carries about the true position.
+
+    The simulator reads ``r = d + bias(d) + n`` along the line of sight: a distance-dependent
+    bias stretches (or shrinks) the scale, so a reading tells ``d`` with the variance
+    ``var(n) / (1 + bias'(d))^2`` -- the Fisher information of ``d`` in ``r`` is
+    ``(1 + bias')^2 / var(n)``, whether or not the bias is removed (the removal divides the
+    noise by ``1 + bias'``: ``remove_range_bias`` solves ``d + bias(d) = r``). The Kinect and the
+    USB camera read more short the further they look (``bias' < 0``): their range variance
+    grows by 6-15 % at 0.85-1.2 m (Kinect), 21-34 % (USB camera). The lateral part is left.
+    """
+    distance = float(np.linalg.norm(offset))
+    slope = range_bias_slope(model, distance, factor) if distance > 0 else 0.0
+    if slope == 0.0:
+        return covariance
+    u = offset / distance
+    stretch = 1.0 / max(1.0 + slope, 0.1) ** 2
+    along = float(u @ covariance @ u)
+    return np.asarray(covariance + (stretch - 1.0) * along * np.outer(u, u), dtype=np.float64)
+
+
 def _rank_one(shared: FloatArray, jacobians: FloatArray) -> FloatArray:
     """Per track, the vector ``a`` with ``a a^T`` the (rank-one) shared covariance, along ``J``."""
     values, vectors = np.linalg.eigh(shared)
@@ -136,10 +174,14 @@ def scenario_bound(
     for robot in world.robots:
         me = world.poses[robot]
         for detection in world.detections(robot, 0.0).detections:
-            true = body_offset(me, world.poses[detection.target], world.dims)
-            offset, covariance = rotate_to_north(
-                true, np.asarray(detection.covariance), me.yaw_rad, world.compass_std_rad
-            )
+            other = world.poses[detection.target]
+            true = body_offset(me, other, world.dims)
+            model = SENSORS.get(detection.config)
+            reading = np.asarray(detection.covariance, dtype=np.float64)
+            if model is not None:
+                factor = model.view_angle_factor(me, other) if world.explicit is None else 1.0
+                reading = information_of_biased_range(reading, true, model, factor)
+            offset, covariance = rotate_to_north(true, reading, me.yaw_rad, world.compass_std_rad)
             keys.append((robot, detection.target, detection.config))
             offsets.append(offset)
             covariances.append(covariance)

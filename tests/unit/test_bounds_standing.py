@@ -1,4 +1,7 @@
-"""The bound of a standing team uses the error its tracks really have (sim_harness/bounds.py).
+"""The bound of the simulator's model (sim_harness/bounds.py): standing tracks, biased ranges.
+
+A biased range sensor's reading carries ``(1 + bias')^2 / var`` of information about the
+distance, not ``1 / var`` (the last tests).
 
 A track's Kalman covariance assumes a target whose velocity wanders with the tracker's
 acceleration noise; a standing target's track only carries its detections' noise through the
@@ -58,3 +61,47 @@ def test_the_bound_of_a_standing_team_is_below_the_one_of_the_kalman_covariances
             continue
         # 0.85-0.95 on the bundled teams (docs/fusion.md)
         assert 0.8 * bound["robots_kalman"][robot] < value < bound["robots_kalman"][robot]
+
+
+# -- a distance-dependent bias stretches the range ----------------------------------------------
+
+
+@pytest.mark.parametrize(("name", "distance"), [("kinect_rgbd", 1.2), ("usb_camera", 0.85)])
+def test_the_bound_takes_the_range_information_of_a_biased_reading(
+    name: str, distance: float
+) -> None:
+    """The simulator reads ``d + bias(d) + n``; removing the bias divides the noise by
+    ``1 + bias'(d)``, the Fisher information of ``d`` in the reading. Monte Carlo of the reading
+    and its correction (``agent.fusion.remove_range_bias``) against the stretched variance, and
+    not the reading's own."""
+    from agent.fusion import remove_range_bias
+    from coordinator.sensors import SENSORS, detection_covariance
+    from sim_harness.bounds import information_of_biased_range, range_bias_slope
+
+    model = SENSORS[name]
+    sigma = model.range_noise_std_m(distance)
+    offset = np.array([distance, 0.0])
+    covariance = detection_covariance(offset, sigma, model.bearing_std_rad)
+    stretched = information_of_biased_range(covariance, offset, model)
+    slope = range_bias_slope(model, distance)
+    assert slope < -0.05  # these sensors read more short the further they look
+    assert stretched[0, 0] == pytest.approx(covariance[0, 0] / (1.0 + slope) ** 2, rel=1e-12)
+    assert stretched[1, 1] == pytest.approx(covariance[1, 1], rel=1e-12)
+    rng = np.random.default_rng(5)
+    readings = distance + model.range_bias_m(distance) + rng.normal(0.0, sigma, 20000)
+    corrected = np.array(
+        [remove_range_bias(np.array([r, 0.0]), model.range_bias_m)[0] for r in readings]
+    )
+    spread = float(np.std(corrected))
+    assert spread == pytest.approx(float(np.sqrt(stretched[0, 0])), rel=0.02)
+    assert spread > 1.04 * sigma
+
+
+def test_unbiased_sensors_keep_their_covariance() -> None:
+    from coordinator.sensors import SENSORS, detection_covariance
+    from sim_harness.bounds import information_of_biased_range
+
+    model = SENSORS["hokuyo_urg04lx"]
+    offset = np.array([1.0, 0.5])
+    covariance = detection_covariance(offset, 0.017, model.bearing_std_rad)
+    assert information_of_biased_range(covariance, offset, model) is covariance
