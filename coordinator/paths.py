@@ -27,7 +27,17 @@ IntArray = npt.NDArray[np.int64]
 class SearchGraph:
     """A weighted digraph ``src[k] -> dst[k]`` (weights >= 0, at most one edge per pair)."""
 
-    __slots__ = ("_csr", "_csr_t", "_dense", "dst", "n", "src", "weight")
+    __slots__ = (
+        "_csr",
+        "_csr_t",
+        "_dense",
+        "_out",
+        "_symmetric",
+        "dst",
+        "n",
+        "src",
+        "weight",
+    )
 
     def __init__(self, n: int, src: IntArray, dst: IntArray, weight: FloatArray) -> None:
         self.n = n
@@ -37,11 +47,45 @@ class SearchGraph:
         self._dense: FloatArray | None = None
         self._csr: Any = None
         self._csr_t: Any = None
+        self._symmetric: bool | None = None
+        self._out: tuple[IntArray, IntArray, FloatArray] | None = None
 
     @property
     def is_dense(self) -> bool:
         """Whether this graph is small enough for the dense in-memory backend."""
         return self.n <= DENSE_MAX_VERTICES
+
+    @property
+    def is_symmetric(self) -> bool:
+        """Whether every edge ``u -> v`` has a reverse ``v -> u`` of the same weight.
+
+        Then ``d(u, v) = d(v, u)``: a reverse search is also the forward one. Checked once,
+        exactly (the same pairs and bit-identical weights).
+        """
+        if self._symmetric is None:
+            if self.is_dense:
+                matrix = np.full((self.n, self.n), np.inf)
+                if len(self.src):
+                    np.minimum.at(matrix, (self.src, self.dst), self.weight)
+                self._symmetric = bool(np.array_equal(matrix, matrix.T))
+            else:
+                forward, backward = self._sparse(), self._sparse(transpose=True)
+                forward.sort_indices()
+                backward.sort_indices()
+                self._symmetric = bool(
+                    np.array_equal(forward.indptr, backward.indptr)
+                    and np.array_equal(forward.indices, backward.indices)
+                    and np.array_equal(forward.data, backward.data)
+                )
+        return self._symmetric
+
+    def out_edges(self) -> tuple[IntArray, IntArray, FloatArray]:
+        """``(start, head, weight)``: the edges out of ``v`` are ``start[v]:start[v + 1]``."""
+        if self._out is None:
+            order = np.argsort(self.src, kind="stable")
+            start = np.searchsorted(self.src[order], np.arange(self.n + 1)).astype(np.int64)
+            self._out = (start, self.dst[order], self.weight[order])
+        return self._out
 
     # -- dense backend -------------------------------------------------------------------
     def _matrix(self) -> FloatArray:
@@ -99,6 +143,29 @@ class SearchGraph:
 
         result = dijkstra(self._sparse(), directed=True, indices=rows, limit=limit)
         return np.atleast_2d(np.asarray(result, dtype=np.float64))
+
+    def nearest_source(self, sources: Sequence[int] | IntArray) -> IntArray:
+        """``out[v]`` = the index in ``sources`` of a source nearest to ``v`` (``-1``: none)."""
+        rows = np.asarray(sources, dtype=np.int64)
+        index: IntArray = np.full(self.n, -1, dtype=np.int64)
+        if not len(rows):
+            return index
+        if self.is_dense:
+            block = self._matrix()[rows]
+            index = np.argmin(block, axis=0).astype(np.int64)
+            index[~np.isfinite(block.min(axis=0))] = -1
+            return index
+        from scipy.sparse.csgraph import dijkstra
+
+        _, _, origin = dijkstra(
+            self._sparse(), directed=True, indices=rows, min_only=True, return_predecessors=True
+        )
+        origin = np.asarray(origin, dtype=np.int64)  # the nearest source's vertex, -9999: none
+        position = np.full(self.n, -1, dtype=np.int64)
+        position[rows] = np.arange(len(rows))
+        found = origin >= 0
+        index[found] = position[origin[found]]
+        return index
 
     def reverse_distances(self, targets: Sequence[int] | IntArray) -> FloatArray:
         """``out[a, v]`` = distance from ``v`` to ``targets[a]``."""

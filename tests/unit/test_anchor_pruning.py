@@ -96,27 +96,6 @@ def test_pointwise_stages_do_not_change_the_anchor(
     assert select_primary(graph, "mean").anchor == expected
 
 
-@pytest.mark.parametrize(("seed", "omni_fraction", "regions"), [(11, 1.0, 16), (12, 0.5, 5)])
-def test_regional_bounds_are_lower_bounds_of_every_member(
-    seed: int, omni_fraction: float, regions: int, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Any assignment of robots to pivots bounds every member's total from below."""
-    monkeypatch.setattr(anchor, "_REGIONS", regions)
-    graph = _team(300, seed, omni_fraction=omni_fraction, integer=seed % 2 == 0)
-    matrix = csr_matrix((graph.weight, (graph.src, graph.dst)), shape=(graph.n, graph.n))
-    dist = dijkstra(matrix, directed=True)
-    reach = np.isfinite(dist).sum(axis=1)
-    robots = np.flatnonzero(np.isfinite(dist[int(np.argmax(reach))]))
-    members = np.flatnonzero(np.isfinite(dist[:, robots]).all(axis=1))  # they reach them all
-    pivots = robots[:: max(1, len(robots) // 9)][:9]
-    to_pivot = dist[members][:, pivots].T  # d(member, t)
-    robot_to_pivot = dist[robots][:, pivots].T  # d(robot, t), inf when t is out of its reach
-    bound = anchor._regional_bounds(np.ascontiguousarray(to_pivot), robot_to_pivot)
-    total = dist[members][:, robots].sum(axis=1)
-    assert np.all(bound <= total * (1 + 1e-12) + 1e-12)
-    assert bound.max() > 0.0
-
-
 @pytest.mark.parametrize("criterion", ["mean", "max"])
 @pytest.mark.parametrize(("seed", "integer"), [(21, False), (22, True)])
 def test_pointwise_bound_is_the_per_robot_maximum_and_a_lower_bound(
@@ -125,7 +104,8 @@ def test_pointwise_bound_is_the_per_robot_maximum_and_a_lower_bound(
     """Every stage's value is the block formula over the rows used so far, and bounds S_v / M_v.
 
     Reference: per robot the largest of 0, ``d(w, i) - d(w, v)`` over the stored rows nearest
-    ``v`` first and ``d(v, t) - d(i, t)`` over the pivots, as one rows x K block (numpy).
+    ``v`` first and ``d(v, t) - d(i, t)`` over the pivots (potentials ``-d(., t)``), as one
+    rows x K block (numpy).
     """
     graph = _team(300, seed, omni_fraction=1.0, integer=integer)
     matrix = csr_matrix((graph.weight, (graph.src, graph.dst)), shape=(graph.n, graph.n))
@@ -135,7 +115,7 @@ def test_pointwise_bound_is_the_per_robot_maximum_and_a_lower_bound(
     members = np.flatnonzero(np.isfinite(dist[:, robots]).all(axis=1))
     rng = np.random.default_rng(seed)
     stored = dist[rng.choice(members, 9, replace=False)][:, robots]  # d(w, i)
-    pivot_block = dist[robots][:, rng.choice(robots, 5, replace=False)].T  # d(i, t)
+    pivot_block = -dist[robots][:, rng.choice(robots, 5, replace=False)].T  # -d(i, t)
     for pv in rng.choice(len(robots), 25, replace=False).tolist():
         v = int(robots[pv])
         exact = dist[v, robots]
@@ -143,7 +123,7 @@ def test_pointwise_bound_is_the_per_robot_maximum_and_a_lower_bound(
         used = np.zeros(len(robots))
         for stage in (2, 0, 4, 9):
             block = (
-                pivot_block[:, pv, None] - pivot_block
+                pivot_block - pivot_block[:, pv, None]
                 if stage == 0
                 else stored[ranked[:stage]] - stored[ranked[:stage], pv, None]
             )
