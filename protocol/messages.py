@@ -614,17 +614,17 @@ class EdgeReport(msgspec.Struct, frozen=True):
         )
 
 
-# -- the edges fast path ----------------------------------------------------------------------
+# -- the checked path's shortcut for a plain edge ----------------------------------------------
 #
-# A coordinator decodes every robot's edges heartbeat (1000 robots at 1 Hz: ~40,000
-# distributions a second), so the common case is checked with exact types and plain comparisons
-# first. The fast path accepts a subset of what the checked path accepts and builds the same
-# values; anything else -- a wrong type, a bound crossed, a non-ASCII name, an empirical
-# distribution -- returns ``None``, and the checked path gives the verdict and its message.
+# Every edges message an agent builds is validated as a received one, and so is every payload
+# the one-pass decoder below declines: the common case is checked with exact types and plain
+# comparisons first. The shortcut accepts a subset of what the checked path accepts and builds
+# the same values; anything else -- a wrong type, a bound crossed, a non-ASCII name, an
+# empirical distribution -- returns ``None``, and the checked path gives the verdict and its
+# message.
 # ``tests/unit/test_messages_edges_fast.py`` checks both paths agree on valid and hostile items.
 
 _PARAMETER_BOUND = MAX_ABS_PARAMETER
-_new = object.__new__
 
 
 def _plain_distributions(value: Any, at_least: int) -> dict[str, Distribution] | None:
