@@ -13,61 +13,26 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import msgpack
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import protocol.messages as messages
 from protocol.messages import (
     COVARIANCE_PSD_RTOL,
     MAX_ANGLE_STD_RAD,
     Detections,
-    RemoteProtocolError,
-    decode,
-    encode,
 )
-from tests.unit.test_messages_edges_fast import anything, same_values, valid_distribution
-
-
-def checked(payload: bytes) -> Detections | str:
-    """The checked path's verdict: the message, or the error text."""
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setitem(messages._ONE_PASS, "detections", lambda payload: None)
-        try:
-            message = decode(payload, expected="detections")
-        except RemoteProtocolError as err:
-            return str(err)
-    assert isinstance(message, Detections)
-    return message
+from tests.unit import test_messages_edges_decoder as edges_decoder
+from tests.unit.test_messages_edges_decoder import pack
+from tests.unit.test_messages_edges_fast import anything, valid_distribution
 
 
 def agree(payload: bytes) -> Detections | None:
     """Assert both paths agree on ``payload``; the one-pass decoder's message, if it took it."""
-    fast = messages._decode_detections(payload)
-    expected = checked(payload)
-    if fast is not None:
-        assert isinstance(expected, Detections), f"the one-pass decoder accepted: {expected}"
-        assert same_values(fast, expected)
-    try:
-        got: Detections | str = decode(payload, expected="detections")  # type: ignore[assignment]
-    except RemoteProtocolError as err:
-        got = str(err)
-    if isinstance(expected, str):
-        assert got == expected
-    else:
-        assert isinstance(got, Detections) and same_values(got, expected)
-        assert decode(encode(got), expected="detections") == got
+    fast = edges_decoder.agree(payload, "detections")
+    assert fast is None or isinstance(fast, Detections)
     return fast
-
-
-def pack(envelope: Any) -> bytes:
-    try:
-        return msgpack.packb(envelope, use_bin_type=True)
-    except (OverflowError, UnicodeEncodeError, TypeError):
-        assume(False)  # what no peer can send: an integer beyond 64 bits, a lone surrogate
-        raise AssertionError from None
 
 
 coordinates = st.floats(-1e6, 1e6) | st.integers(-1000, 1000) | st.sampled_from([-0.0, 1e6])
@@ -246,4 +211,4 @@ def test_a_covariance_near_the_semi_definite_limit_gets_the_checked_paths_verdic
     body = {"robot": "1", "stamp": 1.0, "yaw_rad": 0.0, "detections": [{**item, "stamp": 1.0}]}
     payload = pack({"v": 1, "kind": "detections", "body": body})
     agree(payload)
-    assert isinstance(checked(payload), Detections) is verdict
+    assert isinstance(edges_decoder.checked(payload, "detections"), Detections) is verdict

@@ -24,43 +24,42 @@ from protocol.messages import (
     MAX_EDGES,
     MAX_SEQ,
     Edges,
+    Message,
     RemoteProtocolError,
     decode,
     encode,
 )
-from tests.unit.test_messages_edges_fast import anything, edge_item, same_values
+from tests.unit.test_messages_edges_fast import TYPICAL_EDGE, anything, edge_item, same_values
 
 ROBOT_IDS = st.sampled_from(["1", "r-9", "b" * 64])  # never a target of edge_item
 
 
-def checked(payload: bytes) -> Edges | str:
-    """The checked path's verdict: the message, or the error text."""
+def checked(payload: bytes, kind: str = "edges") -> Message | str:
+    """The checked path's verdict on a ``kind`` message: the message, or the error text."""
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(messages, "_decode_edges", lambda payload: None)
+        patch.setitem(messages._ONE_PASS, kind, lambda payload: None)
         try:
-            message = decode(payload, expected="edges")
+            return decode(payload, expected=kind)
         except RemoteProtocolError as err:
             return str(err)
-    assert isinstance(message, Edges)
-    return message
 
 
-def agree(payload: bytes) -> Edges | None:
+def agree(payload: bytes, kind: str = "edges") -> Any:
     """Assert both paths agree on ``payload``; the one-pass decoder's message, if it took it."""
-    fast = messages._decode_edges(payload)
-    expected = checked(payload)
+    fast = messages._ONE_PASS[kind](payload)
+    expected = checked(payload, kind)
     if fast is not None:
-        assert isinstance(expected, Edges), f"the one-pass decoder accepted: {expected}"
+        assert not isinstance(expected, str), f"the one-pass decoder accepted: {expected}"
         assert same_values(fast, expected)
     try:
-        got: Edges | str = decode(payload, expected="edges")  # type: ignore[assignment]
+        got: Message | str = decode(payload, expected=kind)
     except RemoteProtocolError as err:
         got = str(err)
     if isinstance(expected, str):
         assert got == expected
     else:
-        assert isinstance(got, Edges) and same_values(got, expected)
-        assert decode(encode(got), expected="edges") == got
+        assert not isinstance(got, str) and same_values(got, expected)
+        assert decode(encode(got), expected=kind) == got
     return fast
 
 
@@ -255,22 +254,9 @@ def test_msgpack_corner_cases_get_the_same_verdict_on_both_paths(payload: bytes)
 
 
 def test_a_typical_heartbeat_takes_the_one_pass_decoder() -> None:
-    item = {
-        "target": "2",
-        "target_kind": "robot",
-        "config": "kinect_rgbd",
-        "error": {
-            "bearing": {"dist": "normal", "mean": 0.0016, "std": 0.0012},
-            "range": {"dist": "normal", "mean": 0.019, "std": 0.014},
-        },
-        "cost": {
-            "latency_ms": {"dist": "uniform", "low": 33, "high": 50.0},
-            "power_a": {"dist": "constant", "value": 1},
-            "calibrated": {"dist": "empirical", "samples": [1, 2.5]},
-        },
-        "distance_m": 1.2,
-    }
-    body = {"robot": "1", "stamp": 1.0, "seq": 3, "edges": [item] * 1, "term": 5}
+    calibrated = {"dist": "empirical", "samples": [1, 2.5]}
+    item = {**TYPICAL_EDGE, "cost": {**TYPICAL_EDGE["cost"], "calibrated": calibrated}}
+    body = {"robot": "1", "stamp": 1.0, "seq": 3, "edges": [item], "term": 5}
     fast = agree(pack({"v": 1, "kind": "edges", "body": body}))
     assert fast is not None
     assert type(fast.edges[0].cost["latency_ms"].low) is float  # type: ignore[attr-defined]

@@ -202,21 +202,25 @@ def test_every_plain_valid_item_takes_the_fast_path(item: Any) -> None:
         assert same_values(fast, checked(item, patch))
 
 
+# One report of a Kinect robot's heartbeat, as agents send them.
+TYPICAL_EDGE: dict[str, Any] = {
+    "target": "2",
+    "target_kind": "robot",
+    "config": "kinect_rgbd",
+    "error": {
+        "bearing": {"dist": "normal", "mean": 0.0016, "std": 0.0012},
+        "range": {"dist": "normal", "mean": 0.019, "std": 0.014},
+    },
+    "cost": {
+        "latency_ms": {"dist": "uniform", "low": 33, "high": 50.0},
+        "power_a": {"dist": "constant", "value": 1.0},
+    },
+    "distance_m": 1.2,
+}
+
+
 def test_a_typical_heartbeat_takes_the_fast_path() -> None:
-    item = {
-        "target": "2",
-        "target_kind": "robot",
-        "config": "kinect_rgbd",
-        "error": {
-            "bearing": {"dist": "normal", "mean": 0.0016, "std": 0.0012},
-            "range": {"dist": "normal", "mean": 0.019, "std": 0.014},
-        },
-        "cost": {
-            "latency_ms": {"dist": "uniform", "low": 33, "high": 50.0},
-            "power_a": {"dist": "constant", "value": 1.0},
-        },
-        "distance_m": 1.2,
-    }
+    item = dict(TYPICAL_EDGE)
     fast = messages._plain_edge(item)
     assert fast is not None
     with pytest.MonkeyPatch.context() as patch:
