@@ -107,7 +107,7 @@ from agent.fusion import (
     MeasurementSet,
     correct_detection,
 )
-from agent.tracking import FloatArray, NeighbourTrack, chi_square_gate, rotate_to_north
+from agent.tracking import FloatArray, NeighbourTrack, chi_square_gate, rotate_all_to_north
 from coordinator.sensors import SENSORS, SensorModel
 from protocol import keys
 from protocol.commands import Command, LogLine, Publish
@@ -442,23 +442,43 @@ def _drifted(before: _Signature, after: _Signature, threshold: float) -> bool:
     return False
 
 
+def _all_within(values: list[float], bound: float) -> bool:
+    """Whether every value is at most ``bound`` in magnitude (NaN is not).
+
+    ``np.abs(values).max() <= bound`` on plain floats: on the few entries of an offset or a
+    covariance, numpy's reductions cost ten times more than the comparisons.
+    """
+    return all(map(float(bound).__ge__, map(abs, values)))
+
+
+def _within(values: FloatArray, bound: float) -> bool:
+    """:func:`_all_within` of an array's entries."""
+    return _all_within(values.ravel().tolist(), bound)
+
+
 def _out_of_range(position: FloatArray, covariance: FloatArray) -> str | None:
     """Why an estimate cannot be published (the bounds of :mod:`protocol.messages`), if so.
 
     ``covariance`` is symmetric; the checks are those of a received pose (NaN fails them all).
     """
-    if not np.abs(position).max() <= MAX_ABS_COORDINATE_M:
+    return _out_of_range_rows(position.tolist(), covariance.tolist())
+
+
+def _out_of_range_rows(position: list[float], covariance: list[list[float]]) -> str | None:
+    """:func:`_out_of_range` of plain floats (what it computes, on a few entries, cheaply)."""
+    if not _all_within(position, MAX_ABS_COORDINATE_M):
         return f"estimate out of range (position beyond {MAX_ABS_COORDINATE_M:g} m)"
-    scale = float(np.abs(covariance).max())
-    if not scale <= MAX_ABS_COVARIANCE_M2:
+    entries = [x for row in covariance for x in row]
+    if not _all_within(entries, MAX_ABS_COVARIANCE_M2):
         return f"estimate out of range (covariance beyond {MAX_ABS_COVARIANCE_M2:g} m^2)"
-    if float(np.diagonal(covariance).min()) < 0.0:
+    scale = max(map(abs, entries))  # (no NaN left: the largest magnitude, as numpy's)
+    if min(covariance[i][i] for i in range(len(covariance))) < 0.0:
         return "estimate out of range (negative variance)"
     if len(covariance) == 2:  # the common case, in closed form
-        a, b, c = float(covariance[0, 0]), float(covariance[0, 1]), float(covariance[1, 1])
+        (a, b), (_, c) = covariance
         smallest = 0.5 * (a + c) - math.hypot(0.5 * (a - c), b)
     elif len(covariance) == 3:
-        smallest = float(np.linalg.eigvalsh(covariance)[0])
+        smallest = float(np.linalg.eigvalsh(np.array(covariance))[0])
     else:
         smallest = 0.0
     if smallest < -COVARIANCE_PSD_RTOL * scale:
@@ -611,19 +631,27 @@ class AgentCore:
         self.yaw_rad, self.yaw_std_rad = message.yaw_rad, message.yaw_std_rad
         self._perception_stamp = message.stamp
         dims = self.config.dims
-        for detection in message.detections:
-            if len(detection.position) != dims:
-                self._log_once(
-                    f"dims {len(detection.position)}",
-                    "warning",
-                    f"detection of {detection.target} has {len(detection.position)} "
-                    f"coordinates, this team is {dims}D; dropped (logged once)",
-                    out,
-                )
-                continue
-            if detection.target == self.robot_id:
-                continue
-            self._fuse(detection, message, now, out)
+        me = self.robot_id
+        batch = [d for d in message.detections if len(d.position) == dims and d.target != me]
+        offsets, covariances, sane = self._turned_to_north(batch, message)
+        # A near-singular innovation gives inf or NaN, which the bounds checks catch, not a
+        # warning (one error state for the whole message: entering one costs a few us).
+        with np.errstate(all="ignore"):
+            k = 0
+            for detection in message.detections:
+                if len(detection.position) != dims:
+                    self._log_once(
+                        f"dims {len(detection.position)}",
+                        "warning",
+                        f"detection of {detection.target} has {len(detection.position)} "
+                        f"coordinates, this team is {dims}D; dropped (logged once)",
+                        out,
+                    )
+                    continue
+                if detection.target == me:
+                    continue
+                self._fuse(detection, offsets[k], covariances[k], sane[k], now, out)
+                k += 1
         self._expire_tracks(now)
         self._report_gating(now, out)
         if self.fusion is not None:
@@ -637,20 +665,45 @@ class AgentCore:
             self._logged_once.add(fault)
             out.append(LogLine(level, text))
 
-    def _fuse(
-        self, detection: Detection, message: Detections, now: float, out: list[Command]
-    ) -> None:
-        """Fuse one detection into its track (or start one); absurd detections are dropped."""
-        position = np.asarray(detection.position, dtype=np.float64)
+    def _turned_to_north(
+        self, detections: list[Detection], message: Detections
+    ) -> tuple[FloatArray, FloatArray, list[bool]]:
+        """Each detection's offset and covariance in the compass frame, and whether they are sane.
+
+        All at once (:func:`~agent.tracking.rotate_all_to_north`, the same bits as one by one).
+        """
+        if not detections:
+            dims = self.config.dims
+            return np.zeros((0, dims)), np.zeros((0, dims, dims)), []
+        positions = np.array([d.position for d in detections], dtype=np.float64)
         if self.config.correct_bias:
-            position = self._corrected(detection, position)
-        offset, covariance = rotate_to_north(
-            position,
-            np.asarray(detection.covariance, dtype=np.float64),
+            positions = np.array(
+                [self._corrected(d, p) for d, p in zip(detections, positions, strict=True)]
+            )
+        offsets, covariances = rotate_all_to_north(
+            positions,
+            np.array([d.covariance for d in detections], dtype=np.float64),
             message.yaw_rad,
             message.yaw_std_rad,
         )
-        if not self._sane(offset, covariance):
+        rows = covariances.reshape(len(detections), -1).tolist()
+        sane = [
+            _all_within(offset, MAX_ABS_COORDINATE_M) and _all_within(row, MAX_ABS_COVARIANCE_M2)
+            for offset, row in zip(offsets.tolist(), rows, strict=True)
+        ]
+        return offsets, covariances, sane
+
+    def _fuse(
+        self,
+        detection: Detection,
+        offset: FloatArray,
+        covariance: FloatArray,
+        sane: bool,
+        now: float,
+        out: list[Command],
+    ) -> None:
+        """Fuse one detection (turned to north) into its track, or start one; unless insane."""
+        if not sane:
             self._log_once(
                 "detection range",
                 "warning",
@@ -666,16 +719,14 @@ class AgentCore:
             self.config.track_reset_gap_s
         ):
             accepted = True
-            try:
-                # A near-singular innovation gives inf or NaN, checked below, not a warning.
-                with np.errstate(all="ignore"):
-                    accepted = track.update(
-                        offset,
-                        covariance,
-                        detection.stamp,
-                        gate=self._gate,
-                        gate_horizon_s=self.config.gate_horizon_s,
-                    )
+            try:  # (under the caller's error state: inf or NaN is checked below)
+                accepted = track.update(
+                    offset,
+                    covariance,
+                    detection.stamp,
+                    gate=self._gate,
+                    gate_horizon_s=self.config.gate_horizon_s,
+                )
             except (np.linalg.LinAlgError, ValueError):
                 track = None  # e.g. a singular innovation (zero covariances at one stamp)
             if track is not None and not self._sane(track.offset, track.covariance):
@@ -693,10 +744,17 @@ class AgentCore:
             self.tracks[key] = NeighbourTrack(
                 offset, covariance, detection.stamp, accel_std=self.config.accel_std
             )
-        self._observed[key] = _Observation(
-            detection.target_kind, detection.error or None, detection.cost, now
-        )
-        self._observed.move_to_end(key)
+        observation = self._observed.get(key)
+        if observation is None:
+            self._observed[key] = _Observation(
+                detection.target_kind, detection.error or None, detection.cost, now
+            )
+        else:  # the same observation, seen again: updated in place, now the most recent
+            observation.target_kind = detection.target_kind
+            observation.error = detection.error or None
+            observation.cost = detection.cost
+            observation.last_seen = now
+            self._observed.move_to_end(key)
         while len(self._observed) > MAX_TRACKS:
             stalest, _ = self._observed.popitem(last=False)
             self.tracks.pop(stalest, None)
@@ -807,10 +865,7 @@ class AgentCore:
 
         NaN compares false, so it fails the bounds too.
         """
-        return bool(
-            np.abs(offset).max() <= MAX_ABS_COORDINATE_M
-            and np.abs(covariance).max() <= MAX_ABS_COVARIANCE_M2
-        )
+        return _within(offset, MAX_ABS_COORDINATE_M) and _within(covariance, MAX_ABS_COVARIANCE_M2)
 
     def _expire_tracks(self, now: float) -> None:
         timeout = self.config.detection_timeout_s
@@ -1073,8 +1128,8 @@ class AgentCore:
                 # Each variance grows up to the bound: a non-negative diagonal keeps it PSD.
                 room = np.maximum(MAX_ABS_COVARIANCE_M2 - np.diag(cov), 0.0)
                 cov = cov + np.diag(np.minimum(grow, room))
-            position = tuple(float(x) for x in self.position)
-            covariance = tuple(tuple(float(x) for x in row) for row in cov)
+            position = tuple(self.position.tolist())
+            covariance = tuple(tuple(row) for row in cov.tolist())
         return Pose(
             robot=self.robot_id,
             frame=self.frame if position is not None else None,
@@ -1129,7 +1184,8 @@ class AgentCore:
         state = AlignmentState.ALIGNED
         landmark_anchor = link.parent == frame.anchor and frame.anchor not in graph.members
         if landmark_anchor:
-            parent_position, parent_cov, parent_hops = np.zeros(dims), np.zeros((dims, dims)), 0
+            parent_position, parent_cov = [0.0] * dims, [[0.0] * dims for _ in range(dims)]
+            parent_hops = 0
         else:
             if link.parent not in self.live_robots:
                 return NoEstimate(f"local anchor {link.parent} is not alive")
@@ -1162,13 +1218,20 @@ class AgentCore:
                 return NoEstimate(f"local anchor {link.parent} is {MAX_HOPS} hops from its anchor")
             if pose.state == "stale":
                 state = AlignmentState.STALE  # our parent is degraded, so are we
-            parent_position = np.asarray(pose.position, dtype=np.float64)
-            parent_cov = np.asarray(pose.covariance, dtype=np.float64)
+            parent_position = [float(x) for x in pose.position]
+            parent_cov = [[float(x) for x in row] for row in pose.covariance]
             parent_hops = pose.hops
-        position = parent_position - track.offset
-        covariance = parent_cov + track.covariance
-        covariance = 0.5 * (covariance + covariance.T)  # the parent's is symmetric within 1e-6
-        reason = _out_of_range(position, covariance)
+        # parent - offset and the symmetric part of P_parent + P_offset, entry by entry on plain
+        # floats: numpy's elementwise arithmetic exactly, without its cost on 2x2 arrays.
+        position = [p - o for p, o in zip(parent_position, track.offset.tolist(), strict=True)]
+        summed = [
+            [p + t for p, t in zip(prow, trow, strict=True)]
+            for prow, trow in zip(parent_cov, track.covariance.tolist(), strict=True)
+        ]
+        covariance = [  # the parent's is symmetric within 1e-6
+            [0.5 * (summed[i][j] + summed[j][i]) for j in range(dims)] for i in range(dims)
+        ]
+        reason = _out_of_range_rows(position, covariance)
         if reason is not None:
             return NoEstimate(reason)
         return Estimate(
@@ -1176,8 +1239,8 @@ class AgentCore:
             frame.anchor,
             link.parent,
             graph.epoch,
-            position,
-            covariance,
+            np.array(position),
+            np.array(covariance),
             parent_hops + 1,
             term=graph.term,
         )

@@ -27,7 +27,13 @@ import numpy.typing as npt
 import scipy.special
 from filterpy.kalman import KalmanFilter
 
-__all__ = ["DEFAULT_ACCEL_STD", "NeighbourTrack", "chi_square_gate", "rotate_to_north"]
+__all__ = [
+    "DEFAULT_ACCEL_STD",
+    "NeighbourTrack",
+    "chi_square_gate",
+    "rotate_all_to_north",
+    "rotate_to_north",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -85,12 +91,41 @@ def rotate_to_north(
     return offset, rotated
 
 
+def rotate_all_to_north(
+    bodies: FloatArray, covariances: FloatArray, yaw_rad: float, yaw_std_rad: float
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`rotate_to_north` of ``n`` offsets ``(n, d)`` and covariances ``(n, d, d)`` at once.
+
+    The same result to the bit as ``n`` calls (numpy's stacked products run the same small
+    BLAS product per offset; the compass term is elementwise), for a tenth of the cost on a
+    message of a dozen detections: the per-call overhead of numpy on 2x2 arrays was most of
+    a detection's rotation.
+    """
+    count, dims = bodies.shape
+    if dims == 1:
+        sign = 1.0 if math.cos(yaw_rad) >= 0 else -1.0
+        return bodies * sign, covariances.copy()
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    rotation = np.eye(dims)
+    rotation[:2, :2] = [[c, -s], [s, c]]
+    offsets = (rotation @ bodies[:, :, None])[:, :, 0]
+    rotated = rotation @ covariances @ rotation.T
+    if yaw_std_rad > 0:
+        jacobians = np.zeros((count, dims))
+        jacobians[:, 0] = -offsets[:, 1]
+        jacobians[:, 1] = offsets[:, 0]
+        rotated = rotated + (jacobians[:, :, None] * jacobians[:, None, :]) * yaw_std_rad**2
+    return offsets, rotated
+
+
 class NeighbourTrack:
     """Constant-velocity Kalman filter of ``neighbour - me`` in the compass frame."""
 
     __slots__ = (
         "_accel_var",
+        "_covariance",
         "_kf",
+        "_offset",
         "dims",
         "last_statistic",
         "last_update",
@@ -120,6 +155,9 @@ class NeighbourTrack:
         kf.Q = np.zeros((2 * dims, 2 * dims))
         self._kf = kf
         self._accel_var = accel_std**2
+        # offset and covariance as last read, until the filter moves (read several times a step)
+        self._offset: FloatArray | None = None
+        self._covariance: FloatArray | None = None
         self.last_update = stamp
         self.updates = 1
         self.rejected = 0  # detections the gate rejected over the track's life
@@ -131,6 +169,7 @@ class NeighbourTrack:
         dt = max(0.0, stamp - self.last_update)
         if dt == 0.0:
             return
+        self._offset = self._covariance = None
         # F = [[I, dt I], [0, I]] and Q = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]], written
         # entry by entry: np.block on these 4x4 matrices was a tenth of an agent's CPU.
         d, q, kf = self.dims, self._accel_var, self._kf
@@ -168,6 +207,7 @@ class NeighbourTrack:
         """
         if stamp < self.last_update:
             return True  # out of order: older than what we already have
+        self._offset = self._covariance = None
         kf = self._kf
         capped = gate is not None and gate_horizon_s is not None
         saved = (kf.x.copy(), kf.P.copy(), self.last_update) if capped else None
@@ -192,7 +232,8 @@ class NeighbourTrack:
                 if saved is not None:  # capped: the prediction starts from the last accepted
                     kf.x, kf.P, self.last_update = saved
                 return False
-        self._kf.update(offset.reshape(-1, 1), R=covariance)
+        # H given: filterpy then takes z as the (d, 1) column it is (no reshape_z, same values).
+        kf.update(offset.reshape(-1, 1), R=covariance, H=kf.H)
         self.updates += 1
         self.rejected_run = 0
         self.rejected_since = None
@@ -200,14 +241,28 @@ class NeighbourTrack:
 
     @property
     def offset(self) -> FloatArray:
-        """Filtered ``neighbour - me`` (metres)."""
-        return np.asarray(self._kf.x[: self.dims, 0], dtype=np.float64)
+        """Filtered ``neighbour - me`` (metres; read-only)."""
+        if self._offset is None:
+            offset = np.array(self._kf.x[: self.dims, 0], dtype=np.float64)
+            offset.flags.writeable = False
+            self._offset = offset
+        return self._offset
 
     @property
     def covariance(self) -> FloatArray:
-        """Covariance of :attr:`offset` (m^2)."""
-        block = np.asarray(self._kf.P[: self.dims, : self.dims], dtype=np.float64)
-        return 0.5 * (block + block.T)
+        """Covariance of :attr:`offset` (m^2; read-only)."""
+        if self._covariance is None:
+            if self.dims == 2:  # 0.5 (B + B^T) on plain floats: the same sums, exactly
+                (a, b), (c, d) = self._kf.P[:2, :2].tolist()
+                covariance = np.array(
+                    ((0.5 * (a + a), 0.5 * (b + c)), (0.5 * (c + b), 0.5 * (d + d)))
+                )
+            else:
+                block = np.asarray(self._kf.P[: self.dims, : self.dims], dtype=np.float64)
+                covariance = 0.5 * (block + block.T)
+            covariance.flags.writeable = False
+            self._covariance = covariance
+        return self._covariance
 
     def distance_m(self) -> float:
         """Filtered distance to the neighbour."""
