@@ -232,8 +232,9 @@ async def _run(args: argparse.Namespace) -> int:
         if anchor is not None:
             bound = scenario_bound(scenario, anchor, rate_hz=args.rate, seed=args.seed)
             bound["basis"] = (
-                "the tracks' steady-state covariances at the scenario's start, from ground truth "
-                "and the sensor models"
+                "the error standing targets' tracks have (the filter's response to the "
+                "detection noise), with the biased ranges' information, at the scenario's start, "
+                "from ground truth and the sensor models"
             )
             document["bound"] = bound
     document["perception"] = {"gross_failures": None if gross is None else gross.to_dict()}
