@@ -1,6 +1,7 @@
 """Agent footprint and start-up time of real ``ctrlgraph up`` teams, against a bare peer baseline.
 
     ./run bench footprint [--agents 10] [--start-agents 20] [--modes fork,exec] [--window 20]
+    ./run bench footprint --start-agents 0 --modes fork --tree before=DIR --tree after=. --repeat 2
 
 Two measurements per start mode (``ctrlgraph up --agent-start``; docs/operations.md):
 
@@ -16,6 +17,11 @@ Two measurements per start mode (``ctrlgraph up --agent-start``; docs/operations
   ``/proc/<pid>/smaps_rollup``: shared pages divided among the processes sharing them) and RSS
   are read, and each agent's CPU split per thread (``/proc/<pid>/task/*/stat``: the main thread
   runs the Python event loop; Zenoh's threads are named by pool, e.g. ``rx-0``, ``net-1``).
+
+``--tree before=DIR --tree after=.`` runs the footprint team from each source tree in turn (its
+modules first on ``PYTHONPATH``), ``--repeat N`` N times each, in the same run against the same
+bare peers, and prints the ratios per tree at the end (a before/after comparison on a shared,
+loaded machine: one tree's run right after the other's).
 
 The bare peers keep zenoh's default lease (10 s) unless ``--bare-lease-ms 1000`` gives them the
 agents' (1 s, four keep-alives a second on every link): the share of the lease in the agents'
@@ -138,8 +144,9 @@ def aligned(view: object, size: int) -> bool:
 class Up:
     """One ``ctrlgraph up`` process tree, observed from this process over Zenoh."""
 
-    def __init__(self, team_file: Path, mode: str, log: Path) -> None:
+    def __init__(self, team_file: Path, mode: str, log: Path, tree: Path | None = None) -> None:
         self.team_file, self.mode, self.log_path = team_file, mode, log
+        self.tree = tree  # the source tree the team runs (None: this one)
         self.team = f"fp{uuid.uuid4().hex[:8]}"
 
     async def __aenter__(self) -> Up:
@@ -151,6 +158,9 @@ class Up:
         self.observer.start()
         command = [sys.executable, "-m", "ctrlgraph", "up", str(self.team_file)]
         command += ["--team", self.team, "--connect", self.endpoint, *MODES[self.mode]]
+        env = None
+        if self.tree is not None:  # its modules first (-m puts the working directory first)
+            env = os.environ | {"PYTHONPATH": str(self.tree)}
         with self.log_path.open("wb") as log:
             self.started = time.monotonic()
             self.process = subprocess.Popen(
@@ -159,6 +169,8 @@ class Up:
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
+                env=env,
+                cwd=self.tree,
             )
         return self
 
@@ -205,11 +217,16 @@ async def start_up(mode: str, folder: Path, count: int) -> tuple[float, float, f
 
 
 async def footprint(
-    mode: str, folder: Path, count: int, window_s: float, bare_lease_ms: int | None = None
+    mode: str,
+    folder: Path,
+    count: int,
+    window_s: float,
+    bare_lease_ms: int | None = None,
+    tree: Path | None = None,
 ) -> dict[str, object]:
     team_file = folder / f"grid{count}.json"
     team_file.write_text(json.dumps(grid_team(count)))
-    async with Up(team_file, mode, folder / f"footprint-{mode}.log") as up:
+    async with Up(team_file, mode, folder / f"footprint-{mode}.log", tree) as up:
         await up.wait_aligned(count)
         graph = up.observer.view.graph
         assert graph is not None
@@ -253,7 +270,8 @@ async def footprint(
     return {"threads": threads, "memory": memory, "server": server, "counts": counts}
 
 
-def report_footprint(mode: str, result: dict[str, object]) -> None:
+def report_footprint(mode: str, result: dict[str, object]) -> tuple[float, float, float]:
+    """Print one footprint; return the agents' and bare peers' mean CPU and the main thread's."""
     threads: dict[str, dict[str, float]] = result["threads"]  # type: ignore[assignment]
     memory: dict[str, tuple[float, float]] = result["memory"]  # type: ignore[assignment]
 
@@ -270,6 +288,7 @@ def report_footprint(mode: str, result: dict[str, object]) -> None:
         mean("agent", lambda n: memory[n][1]),
         mean("bare", lambda n: memory[n][1]),
     )
+    agent_main = mean("agent", lambda n: threads[n].get("main", 0.0))
     agents = sum(1 for n in threads if n.startswith("agent"))
     print(f"\nfootprint, --agent-start {mode}: {agents} agents at 10 Hz, {agents} bare peers")
     print(
@@ -301,6 +320,22 @@ def report_footprint(mode: str, result: dict[str, object]) -> None:
         counts: dict[str, dict[str, int]] = result["counts"]  # type: ignore[assignment]
         some = counts[names[0]]
         print(f"  {kind} threads ({names[0]}): " + ", ".join(f"{g} {n}" for g, n in some.items()))
+    return agent_cpu, bare_cpu, agent_main
+
+
+def report_trees(rows: list[tuple[str, float, float, float]]) -> None:
+    """Per source tree, over its runs: agents' CPU, the bare peers', their ratio, main thread."""
+    print("\nfootprint by source tree (% of a core, means over the runs; ratio per run):")
+    for name in dict.fromkeys(row[0] for row in rows):
+        mine = [row for row in rows if row[0] == name]
+        ratios = ", ".join(f"{a / b:.2f}" for _, a, b, _ in mine)
+        agent = statistics.mean(row[1] for row in mine) * 100
+        bare = statistics.mean(row[2] for row in mine) * 100
+        main = statistics.mean(row[3] for row in mine) * 100
+        print(
+            f"  {name:>10}: agent {agent:5.2f} (main thread {main:5.2f}), bare peer {bare:5.2f}, "
+            f"ratio {ratios} (goal <= {GOAL_CPU_RATIO:.0f}x)"
+        )
 
 
 async def _run(args: argparse.Namespace) -> int:
@@ -321,12 +356,31 @@ async def _run(args: argparse.Namespace) -> int:
                     f"goal < {GOAL_START_S:.0f} s)",
                     flush=True,
                 )
-            if args.agents:
-                result = await footprint(
-                    mode, folder, args.agents, args.window, bare_lease_ms=args.bare_lease_ms
-                )
-                report_footprint(mode, result)
+            if not args.agents:
+                continue
+            rows = []
+            for _ in range(args.repeat):
+                for name, tree in args.trees or [("this", None)]:
+                    result = await footprint(
+                        mode,
+                        folder,
+                        args.agents,
+                        args.window,
+                        bare_lease_ms=args.bare_lease_ms,
+                        tree=tree,
+                    )
+                    label = mode if tree is None else f"{mode} ({name}: {tree})"
+                    rows.append((name, *report_footprint(label, result)))
+            if args.trees or args.repeat > 1:
+                report_trees(rows)
     return 0
+
+
+def _tree(text: str) -> tuple[str, Path]:
+    name, equals, path = text.partition("=")
+    if not equals or not name or not (Path(path) / "ctrlgraph").is_dir():
+        raise argparse.ArgumentTypeError(f"expected NAME=DIR of a ctrlgraph source tree: {text}")
+    return name, Path(path).resolve()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -349,6 +403,16 @@ def main(argv: list[str] | None = None) -> int:
         default=["fork", "exec"],
         help=f"comma-separated --agent-start modes of up ({', '.join(MODES)}; current: none)",
     )
+    parser.add_argument(
+        "--tree",
+        dest="trees",
+        action="append",
+        type=_tree,
+        metavar="NAME=DIR",
+        help="run the footprint team from this source tree (repeat: one footprint each, in "
+        "turn, e.g. before=/tmp/old after=.; default: this one)",
+    )
+    parser.add_argument("--repeat", type=int, default=1, help="footprints per tree, in turn")
     return asyncio.run(_run(parser.parse_args(argv)))
 
 
