@@ -458,7 +458,7 @@ else:
     ]
 
 
-class Detection(msgspec.Struct, frozen=True):
+class Detection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One sensed target in the robot's body frame (x forward, y left, z up; metres).
 
     A frozen record (a :class:`msgspec.Struct`, so that a detections message decodes into it
@@ -563,7 +563,7 @@ class Detections(Message):
         )
 
 
-class EdgeReport(msgspec.Struct, frozen=True):
+class EdgeReport(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One outgoing monitoring edge: this robot can sense ``target`` with ``config``.
 
     A frozen record (a :class:`msgspec.Struct`, so that an edges message decodes into it
@@ -780,11 +780,14 @@ class Edges(Message):
 # their length is their size in UTF-8), no self-edge, no duplicate pair. Anything it declines --
 # whatever msgspec rejects, a non-ASCII name, a payload large enough for the re-encoding check
 # -- goes to the checked path (msgpack, then Edges.from_body), which gives the verdict and its
-# message as before. ``tests/unit/test_messages_edges_decoder.py`` checks that both paths agree
-# on valid and hostile payloads.
+# message as before. Every record forbids unknown fields: msgspec would skip them without
+# checking that their strings are valid UTF-8, where msgpack rejects the payload; a newer
+# peer's extra field is decoded (and ignored) by the checked path.
+# ``tests/unit/test_messages_edges_decoder.py`` checks that both paths agree on valid and
+# hostile payloads.
 
 
-class _WireEdges(msgspec.Struct):
+class _WireEdges(msgspec.Struct, forbid_unknown_fields=True):
     robot: _WireId
     stamp: Annotated[float, msgspec.Meta(ge=-MAX_ABS_STAMP_S, le=MAX_ABS_STAMP_S)]
     seq: _WireCounter
@@ -792,7 +795,7 @@ class _WireEdges(msgspec.Struct):
     term: _WireCounter = 0
 
 
-class _WireEdgesEnvelope(msgspec.Struct):
+class _WireEdgesEnvelope(msgspec.Struct, forbid_unknown_fields=True):
     v: Literal[1]  # VERSION: the integer (msgspec takes no bool or float for it)
     kind: Literal["edges"]
     body: _WireEdges
@@ -854,7 +857,7 @@ def _decode_edges(payload: bytes) -> Edges | None:
 # ``tests/unit/test_messages_detections_decoder.py`` checks both paths agree.
 
 
-class _WireDetections(msgspec.Struct):
+class _WireDetections(msgspec.Struct, forbid_unknown_fields=True):
     robot: _WireId
     stamp: _WireStamp
     yaw_rad: Annotated[float, msgspec.Meta(ge=-MAX_ABS_ANGLE_RAD, le=MAX_ABS_ANGLE_RAD)]
@@ -862,7 +865,7 @@ class _WireDetections(msgspec.Struct):
     yaw_std_rad: Annotated[float, msgspec.Meta(ge=0.0, le=MAX_ANGLE_STD_RAD)] = 0.0
 
 
-class _WireDetectionsEnvelope(msgspec.Struct):
+class _WireDetectionsEnvelope(msgspec.Struct, forbid_unknown_fields=True):
     v: Literal[1]  # VERSION: the integer (msgspec takes no bool or float for it)
     kind: Literal["detections"]
     body: _WireDetections

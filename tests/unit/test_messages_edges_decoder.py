@@ -243,6 +243,13 @@ def _edge(*error: tuple[Any, Any]) -> bytes:
         _envelope(_edge(("range", NORMAL)), body=(("term", msgpack.ExtType(1, b"x")),)),
         _envelope(_edge(("range", NORMAL)), body=(("stamp", msgpack.Timestamp(1, 0)),)),
         _envelope(_edge(("range", NORMAL)), body=(("stamp", 2**64 - 1),)),
+        # an unknown field whose key or value is not valid UTF-8 (msgpack rejects the payload)
+        _envelope(_edge(("range", NORMAL)), body=((b"\xa2\x80x", 1),)),
+        _envelope(_edge(("range", NORMAL)), body=(("x", b"\xa2\x80x"),)),
+        _map(("v", 1), ("kind", "edges"), ("body", b"\xc0"), (b"\xa1\xff", 0)),
+        # a known field's key as bin rather than str (the checked path misses the field)
+        _envelope(_edge(("range", NORMAL)), body=((b"\xc4\x04term", 1),)),
+        _map((b"\xc4\x01v", 1), ("kind", "edges"), ("body", _map())),
         # deep nesting where unknown fields are skipped, and garbage after the message
         _envelope(_edge(("range", NORMAL)), body=(("x", bytes([0x91]) * 100_000 + b"\xc0"),)),
         _envelope(_edge(("range", NORMAL))) + b"\xc0",
