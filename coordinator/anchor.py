@@ -64,7 +64,7 @@ _CLUSTERS = 128  # robot clusters of the cluster bounds (mean)
 # its out-neighbours (mean).
 _THROUGH_UNKNOWN = 4
 _THROUGH_ROWS = 4  # stored rows in an unknown out-neighbour's pointwise bound
-_KNOWN_ROWS = 512  # exact rows kept for the bounds through out-neighbours (512 * K floats)
+_KNOWN_ROWS = 128  # exact rows kept for the bounds through out-neighbours (128 * K floats)
 _STORED_ROWS = 32  # full search rows kept for pointwise bounds (32 * K floats)
 # Pointwise bound stages: the 2 stored rows nearest the candidate, the pivot potentials (0), then
 # up to the 4th and 12th nearest rows and every stored row -- each only while still needed.
