@@ -321,7 +321,9 @@ class _Declared:
         inbox: Inbox | None = None,
     ) -> None:
         self._declare = declare
-        self._undeclare: Callable[[], object] | None = declare(session)
+        # ``session`` is None while :meth:`ZenohTransport.reopen` has none open: declared when
+        # the fresh one is.
+        self._undeclare: Callable[[], object] | None = None if session is None else declare(session)
         self._inbox = inbox
         self.closed = False
 
@@ -335,7 +337,7 @@ class _Declared:
                 log.debug("undeclare failed: %s", err)
 
     def redeclare(self, session: Any) -> None:
-        if not self.closed:
+        if not self.closed and self._undeclare is None:
             self._undeclare = self._declare(session)
 
     def close(self) -> None:
@@ -365,6 +367,8 @@ class ZenohTransport:
         self._declared: list[_Declared] = []
         self._closed = False
         self._reopening = False
+        self._reopened = asyncio.Event()  # set whenever a session is open (not reopening)
+        self._reopened.set()
         self._drop_logged: set[str] = set()
         self._drop_lock = threading.Lock()
 
@@ -421,13 +425,13 @@ class ZenohTransport:
             handler = zenoh.handlers.Callback(callback, indirect=False)
             return session.declare_subscriber(key_expr, handler).undeclare  # type: ignore[no-any-return]
 
-        return self._keep(_Declared(declare, self.session, buffer))
+        return self._keep(_Declared(declare, self._open_session(), buffer))
 
     def declare_token(self, key: str) -> Closeable:  # noqa: D102
         def declare(session: Any) -> Callable[[], object]:
             return session.liveliness().declare_token(key).undeclare  # type: ignore[no-any-return]
 
-        return self._keep(_Declared(declare, self.session))
+        return self._keep(_Declared(declare, self._open_session()))
 
     def watch_liveliness(  # noqa: D102
         self,
@@ -453,7 +457,7 @@ class ZenohTransport:
             subscriber = session.liveliness().declare_subscriber(key_expr, handler, history=True)
             return subscriber.undeclare  # type: ignore[no-any-return]
 
-        return self._keep(_Declared(declare, self.session, buffer))
+        return self._keep(_Declared(declare, self._open_session(), buffer))
 
     def declare_queryable(self, key: str, handler: QueryHandler) -> Closeable:  # noqa: D102
         import zenoh
@@ -477,7 +481,7 @@ class ZenohTransport:
             handler = zenoh.handlers.Callback(callback, indirect=False)
             return session.declare_queryable(key, handler).undeclare  # type: ignore[no-any-return]
 
-        return self._keep(_Declared(declare, self.session))
+        return self._keep(_Declared(declare, self._open_session()))
 
     async def get(self, selector: str, *, timeout_s: float) -> list[tuple[str, bytes]]:  # noqa: D102
         import zenoh
@@ -500,7 +504,8 @@ class ZenohTransport:
             with contextlib.suppress(RuntimeError):
                 self.loop.call_soon_threadsafe(finish)
 
-        self.session.get(
+        session = await self._session_for_query(timeout_s)
+        session.get(
             selector,
             zenoh.handlers.Callback(on_reply, drop=on_done, indirect=False),
             timeout=timeout_s,
@@ -529,12 +534,26 @@ class ZenohTransport:
             with contextlib.suppress(RuntimeError):
                 self.loop.call_soon_threadsafe(finish)
 
-        self.session.liveliness().get(
+        session = await self._session_for_query(timeout_s)
+        session.liveliness().get(
             key_expr,
             zenoh.handlers.Callback(on_reply, drop=on_done, indirect=False),
             timeout=timeout_s,
         )
         return await asyncio.wait_for(future, timeout_s + 1.0)
+
+    def _open_session(self) -> Any:
+        """The session to declare on now; None while :meth:`reopen` has none open."""
+        return None if self._reopening else self.session
+
+    async def _session_for_query(self, timeout_s: float) -> Any:
+        """The session to query, waiting (up to ``timeout_s``) while :meth:`reopen` has none.
+
+        Raises :class:`TimeoutError` as an unanswered query does.
+        """
+        if self._reopening:
+            await asyncio.wait_for(self._reopened.wait(), timeout_s)
+        return self.session
 
     def _keep(self, declared: _Declared) -> _Declared:
         if len(self._declared) >= 64:  # e.g. an agent re-subscribing to its local anchor
@@ -552,9 +571,9 @@ class ZenohTransport:
         import zenoh
 
         self._reopening = True
+        self._reopened.clear()
         try:
-            live = [d for d in self._declared if not d.closed]
-            for declared in live:
+            for declared in self._declared:
                 declared.detach()
             await asyncio.to_thread(self.session.close)
             config = self.options.to_config()
@@ -576,12 +595,14 @@ class ZenohTransport:
                 await asyncio.to_thread(session.close)
                 return
             self.session = session
-            self._declared = live
-            for declared in live:
+            # Everything still open, with what was declared while no session was.
+            self._declared = [d for d in self._declared if not d.closed]
+            for declared in self._declared:
                 declared.redeclare(session)
             self.reopened += 1
         finally:
             self._reopening = False
+            self._reopened.set()
 
     async def close(self) -> None:  # noqa: D102
         if self._closed:

@@ -74,3 +74,44 @@ async def test_reopen_after_close_does_nothing(sessions) -> None:
     await a.close()
     await a.reopen()
     assert a.reopened == 0
+
+
+async def test_what_is_declared_or_queried_while_reopening_works_on_the_fresh_session(
+    sessions,
+) -> None:
+    # An agent may change its local anchor (subscribe, query its pose) while its node reopens
+    # the session: that must neither raise ("session closed") nor be lost.
+    a = await sessions(listen=True)
+    b = await sessions()
+    alive_at_b: list[tuple[str, bool]] = []
+    b.watch_liveliness("t/alive/*", lambda k, up: alive_at_b.append((k, up)))
+    b.declare_queryable("t/q", lambda: b"answer from b")
+    b.declare_token("t/alive/b")
+    alive_at_a: list[tuple[str, bool]] = []
+    a.watch_liveliness("t/alive/*", lambda k, up: alive_at_a.append((k, up)))
+    await wait_for(lambda: ("t/alive/b", True) in alive_at_a)
+
+    reopening = asyncio.create_task(a.reopen())
+    await asyncio.sleep(0)  # the reopening has started: no session is open on a now
+    samples: list[bytes] = []
+    a.subscribe("t/x", lambda k, p: samples.append(p), lossy=False)
+    a.declare_token("t/alive/new")
+    answer = asyncio.create_task(a.get("t/q", timeout_s=20.0))
+    await reopening
+    assert a.reopened == 1
+    # The query waited for the fresh session and went out on it (b may not have reconnected
+    # yet, so it may find nobody: what a query on a just-opened session finds).
+    assert await answer in ([], [("t/q", b"answer from b")])
+    await wait_for(lambda: ("t/alive/new", True) in alive_at_b, timeout_s=20.0)
+    assert await a.get("t/q", timeout_s=5.0) == [("t/q", b"answer from b")]
+
+    async def keep_publishing() -> None:
+        while True:
+            b.publish("t/x", b"after")
+            await asyncio.sleep(0.02)
+
+    task = asyncio.create_task(keep_publishing())
+    try:
+        await wait_for(lambda: b"after" in samples, timeout_s=20.0)
+    finally:
+        task.cancel()
