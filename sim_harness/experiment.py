@@ -77,8 +77,11 @@ def _cost(results: Sequence[TrialResult]) -> dict[str, float | None]:
     cpu = [c for r in results if (c := r.cpu_percent()) is not None]
     rates = [m for r in results for m in [r.messages_per_s()] if m is not None]
     keys = sorted({k for m in rates for k in m})
+    achieved = [a for r in results if (a := r.achieved_rtf()) is not None]
     out: dict[str, float | None] = {
         "agent_cpu_percent": sum(cpu) / len(cpu) if cpu else None,
+        # the slowest trial's: a setting is only as comparable as its slowest trial
+        "achieved_rtf": min(achieved) if achieved else None,
     }
     for k in keys:
         values = [m.get(k, 0.0) for m in rates]
@@ -167,6 +170,7 @@ async def run_experiment(
                     "seed": trial_seed,
                     "formed_after_s": result.formed_after_s,
                     "agent_cpu_percent": result.cpu_percent(),
+                    "achieved_rtf": result.achieved_rtf(),
                     "messages_per_s": result.messages_per_s(),
                     "anchor_changes": [
                         {"t_s": t if t >= 0 else None, "anchor": a, "epoch": e}

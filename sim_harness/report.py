@@ -146,6 +146,8 @@ def costs(document: dict[str, Any]) -> str:
         return ""
     keys, labels = _settings(document)
     lines = ["", "cost (measured window, wall clock): agent CPU % of a core; messages/s, team"]
+    behind: list[str] = []
+    asked = document.get("rtf")
     for key in keys:
         figures = cost.get(key) or {}
         rates = ", ".join(
@@ -153,8 +155,19 @@ def costs(document: dict[str, Any]) -> str:
             for name, value in sorted(figures.items())
             if name.endswith("_per_s") and value is not None
         )
+        achieved = figures.get("achieved_rtf")
         lines.append(
-            f"  {labels[key]:<12} cpu {_fmt(figures.get('agent_cpu_percent'), 1):>5} %   {rates}"
+            f"  {labels[key]:<12} cpu {_fmt(figures.get('agent_cpu_percent'), 1):>5} %   "
+            f"rtf {_fmt(achieved, 2):>5}   {rates}"
+        )
+        if isinstance(asked, int | float) and achieved is not None and achieved < 0.9 * asked:
+            behind.append(f"{labels[key]} {achieved:.2f}")
+    if behind:
+        lines.append(
+            f"warning: the simulation fell behind the requested rtf {asked:g} "
+            f"(slowest trial: {', '.join(behind)}): this machine did not keep up, so the world "
+            "and its perception ran slower than asked on the agents' clock, and settings run at "
+            "different speeds are not like for like"
         )
     return "\n".join(lines)
 

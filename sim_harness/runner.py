@@ -88,6 +88,7 @@ class TrialResult:
     formed_after_s: float | None = None
     epochs: int = 0
     measured_wall_s: float = 0.0  # wall-clock time of the measured window
+    measured_sim_s: float = 0.0  # simulated time of the same window
     agent_cpu_s: list[float] = field(default_factory=list)  # per agent, during that window
     # Samples the team published during that window, per topic (detections, the world's, left
     # out), as this process received them.
@@ -98,6 +99,16 @@ class TrialResult:
         if not self.agent_cpu_s or self.measured_wall_s <= 0:
             return None
         return 100.0 * sum(self.agent_cpu_s) / len(self.agent_cpu_s) / self.measured_wall_s
+
+    def achieved_rtf(self) -> float | None:
+        """Simulated seconds per wall-clock second over the measured window.
+
+        Below the requested ``rtf`` when the machine cannot keep up: the world then steps (and
+        its perception runs) slower than asked, on the agents' wall clock.
+        """
+        if self.measured_wall_s <= 0 or self.measured_sim_s <= 0:
+            return None
+        return self.measured_sim_s / self.measured_wall_s
 
     def messages_per_s(self) -> dict[str, float] | None:
         """The team's messages per wall-clock second over the measured window, per topic."""
@@ -283,6 +294,7 @@ class _Trial:
         if elapsed < self.options.duration_s:
             return False
         self.result.measured_wall_s = time.perf_counter() - self.measure_started
+        self.result.measured_sim_s = elapsed
         self.result.agent_cpu_s = [
             _cpu_seconds(agent.pid) - before
             for agent, before in zip(self.agents, self.cpu_before, strict=True)

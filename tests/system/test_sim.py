@@ -50,6 +50,9 @@ def test_line3_compare_reproduces_the_thesis_effect(tmp_path: Path) -> None:
     assert 0.005 < robot3["optimal"]["mean_error_m"] < 0.1
     assert robot3["p_value"] < 0.01
     assert (robot3["min_id"]["hops"], robot3["optimal"]["hops"]) == (2, 1)
+    # How fast the world really ran is recorded per trial (simulated over wall-clock seconds;
+    # at rtf 3 on a loaded machine it may fall behind, but it ran).
+    assert all(0.0 < run["achieved_rtf"] < 4.0 for run in doc["runs"])
     # The table on stdout, and where the recording is.
     assert "p (one-tailed Welch)" in result.stdout and f"recording: {rrd}" in result.stdout
     assert "progress" in result.stderr

@@ -150,4 +150,13 @@ def test_the_bound_and_cost_report() -> None:
     assert "(robots but the anchor): tree 0.0180 m, fused 0.0090 m (-50.0 %)" in text
     costs = report.costs(document)
     assert "cpu   5.5 %" in costs and "measurements 40" in costs
+    assert "warning" not in costs  # no rtf figures: nothing to warn about
     assert report.bounds({"robots": {}}) == "" and report.costs({}) == ""
+    # A setting that fell behind the requested rtf is reported, and warned about.
+    document["rtf"] = 1.0
+    document["cost"]["tree"]["achieved_rtf"] = 0.99
+    document["cost"]["fused"]["achieved_rtf"] = 0.15
+    costs = report.costs(document)
+    assert "rtf  0.99" in costs and "rtf  0.15" in costs
+    (warning,) = [line for line in costs.splitlines() if line.startswith("warning")]
+    assert "requested rtf 1 (slowest trial: fused 0.15)" in warning and "tree" not in warning
