@@ -5,7 +5,8 @@ it :class:`Event` objects and carries out the returned :class:`~protocol.command
 :class:`~protocol.commands.LogLine` commands. What it does:
 
 - **Edges.** From its perception's detections and its sensor models it maintains its outgoing
-  monitoring edges (one per ``(target, config)`` seen within ``detection_timeout_s``, at most
+  monitoring edges (one per ``(target, config)`` seen within ``detection_timeout_s``, or within
+  :data:`SIGHT_PERIODS` of the perception's own period when that is longer, at most
   :data:`MAX_TRACKS`) and publishes them at once when connectivity changes, when an edge drifts
   -- the mean or the spread of any of its error or cost distributions moves by more than
   ``drift_threshold`` (relative), or a component appears or goes; checked at most every
@@ -160,6 +161,15 @@ __all__ = [
 MAX_TRACKS = MAX_EDGES
 """Most neighbour tracks (``(target, config)`` pairs) kept: every track is an edge, and an edges
 message holds at most :data:`~protocol.messages.MAX_EDGES`. The least recently seen go first."""
+SIGHT_PERIODS = 3.0
+"""A target stays in sight for at least this many of the perception's recent periods (its
+detections messages' mean gap on our clock), however short ``detection_timeout_s``: a perception
+that runs slower than the timeout expects (a simulated world behind real time on a loaded
+machine: 2 Hz of wall time instead of 10) must not drop every track between two of its messages."""
+SIGHT_PERIOD_MAX_S = 1.0
+"""Longer gaps between detections messages are silences, not the perception's period (so the
+sight timeout is at most ``max(detection_timeout_s, SIGHT_PERIODS * SIGHT_PERIOD_MAX_S)``)."""
+_SIGHT_PERIOD_WEIGHT = 0.2  # the newest gap's weight in the period's moving average
 MAX_POSES = 16
 """Most other robots whose latest pose is kept (the local anchor's is always among them)."""
 _MAX_UNKNOWN_CONFIGS = 64  # sensor configurations without a model that are warned about
@@ -544,6 +554,8 @@ class AgentCore:
         self._edges_published: dict[tuple[str, str], _Signature] | None = None
         self._edges_last_time = -math.inf
         self._edges_last_drift = -math.inf
+        self._detections_at: float | None = None  # our clock at the latest detections message
+        self._detections_period: float | None = None  # their mean gap (sight_timeout_s)
         # Our own estimate.
         self.state = AlignmentState.WAITING
         self.frame: str | None = None
@@ -628,6 +640,7 @@ class AgentCore:
 
     # -- perception -------------------------------------------------------------------------
     def _on_detections(self, message: Detections, now: float, out: list[Command]) -> None:
+        self._note_period(now)
         self.yaw_rad, self.yaw_std_rad = message.yaw_rad, message.yaw_std_rad
         self._perception_stamp = message.stamp
         dims = self.config.dims
@@ -658,6 +671,25 @@ class AgentCore:
             self._fusion_round(now, out)
         self._maybe_publish_edges(now, out)
         self._reevaluate(now, Trigger.DETECTIONS, out)
+
+    def _note_period(self, now: float) -> None:
+        """Update the perception's period with the gap since its previous message (our clock)."""
+        last, self._detections_at = self._detections_at, now
+        if last is None or not 0.0 <= now - last <= SIGHT_PERIOD_MAX_S:
+            return  # the first message, a silence, or our clock went back
+        gap, period = now - last, self._detections_period
+        w = _SIGHT_PERIOD_WEIGHT
+        self._detections_period = gap if period is None else (1.0 - w) * period + w * gap
+
+    def sight_timeout_s(self) -> float:
+        """How long a target stays in sight after its last detection (our clock).
+
+        ``detection_timeout_s``, or :data:`SIGHT_PERIODS` of the perception's period when that
+        is longer. The same for the edges, the local anchor's freshness
+        and the fused solution's.
+        """
+        timeout, period = self.config.detection_timeout_s, self._detections_period
+        return timeout if period is None else max(timeout, SIGHT_PERIODS * period)
 
     def _log_once(self, fault: str, level: str, text: str, out: list[Command]) -> None:
         """Log ``text`` the first time ``fault`` (one of a few fixed kinds) happens."""
@@ -838,7 +870,7 @@ class AgentCore:
     def _fused(self, estimate: Estimate, now: float) -> Estimate:
         """``estimate`` (the tree's) with the fused position and covariance, when there is one.
 
-        The fused solution counts when it is this round's (at most ``detection_timeout_s`` old),
+        The fused solution counts when it is this round's (at most :meth:`sight_timeout_s` old),
         of the same epoch and frame, and places us; otherwise the tree's estimate stands.
         """
         result = self.fusion_result
@@ -847,7 +879,7 @@ class AgentCore:
             or not result.fused
             or result.anchor != estimate.frame
             or self._fusion_epoch != estimate.epoch
-            or now - self._fusion_time > self.config.detection_timeout_s
+            or now - self._fusion_time > self.sight_timeout_s()
             or result.position is None
             or result.covariance is None
             or estimate.frame == self.robot_id
@@ -868,7 +900,7 @@ class AgentCore:
         return _within(offset, MAX_ABS_COORDINATE_M) and _within(covariance, MAX_ABS_COVARIANCE_M2)
 
     def _expire_tracks(self, now: float) -> None:
-        timeout = self.config.detection_timeout_s
+        timeout = self.sight_timeout_s()
         for key in [k for k, o in self._observed.items() if now - o.last_seen > timeout]:
             del self._observed[key]
             self.tracks.pop(key, None)
@@ -1179,7 +1211,7 @@ class AgentCore:
         if track is None or observed is None:
             return NoEstimate(f"local anchor {link.parent} not detected")
         # Freshness by our own receive time: the perception's clock need not be ours.
-        if now - observed.last_seen > self.config.detection_timeout_s:
+        if now - observed.last_seen > self.sight_timeout_s():
             return NoEstimate(f"local anchor {link.parent} lost from sight")
         state = AlignmentState.ALIGNED
         landmark_anchor = link.parent == frame.anchor and frame.anchor not in graph.members

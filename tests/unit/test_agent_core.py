@@ -16,6 +16,7 @@ import pytest
 from agent.core import (
     MAX_POSES,
     MAX_TRACKS,
+    SIGHT_PERIODS,
     AgentConfig,
     AgentCore,
     AlignmentState,
@@ -453,6 +454,44 @@ def test_edge_expires_after_detection_timeout() -> None:
     assert expired.edges == () and expired.seq == first.seq + 1
     assert core.tracks == {} and core.current_edges() == []
     assert "connectivity changed: now senses []" in logs(out)
+
+
+def test_a_slow_perception_keeps_its_edges_between_messages() -> None:
+    """A perception slower than the timeout (0.7 s apart, ticks between) drops nothing.
+
+    With ``detection_timeout_s`` (0.6 s) alone, the tick 0.65 s after each message dropped every
+    track until the next message brought them back: two connectivity changes a message.
+    """
+    core = following("2")
+    period = 0.7
+    published = edges(core.handle(seen(0.0, {"1": (1.0, 0.0)})))  # no period known yet
+    for k in range(1, 10):
+        now = k * period
+        published += edges(core.handle(seen(now, {"1": (1.0, 0.0)})))
+        for late in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.65):
+            published += edges(core.handle(Tick(now + late)))
+            assert list(core.tracks) == [("1", "cam")]
+    assert all([e.target for e in message.edges] == ["1"] for message in published)
+    assert len({message.seq for message in published}) == 1  # heartbeats after the first
+    # Silent for good: gone after SIGHT_PERIODS of its period.
+    timeout = core.sight_timeout_s()
+    assert timeout == pytest.approx(SIGHT_PERIODS * period)
+    last = 9 * period
+    core.handle(Tick(last + timeout - 0.01))
+    assert list(core.tracks) == [("1", "cam")]
+    (gone,) = edges(core.handle(Tick(last + timeout + 0.01)))
+    assert gone.edges == () and core.tracks == {}
+
+
+def test_a_ten_hertz_perception_keeps_the_configured_timeout() -> None:
+    core = following("2")
+    for k in range(10):
+        core.handle(seen(0.1 * k, {"1": (1.0, 0.0)}))
+    assert core.sight_timeout_s() == core.config.detection_timeout_s
+    core.handle(seen(1.0, {}))  # the perception goes on without 1
+    assert edges(core.handle(Tick(0.9 + core.config.detection_timeout_s))) == []
+    (gone,) = edges(core.handle(Tick(0.9 + core.config.detection_timeout_s + 0.01)))
+    assert gone.edges == ()
 
 
 def test_detection_of_the_wrong_dimensionality_is_dropped_with_a_warning() -> None:
