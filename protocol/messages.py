@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, TypeAlias, TypeVar
 
@@ -880,12 +880,15 @@ form, or for a stack of matrices, it differs from the checked path's by rounding
 the scale), a million times less than the margin."""
 
 
-def _plain_covariances(detections: Sequence[Detection]) -> bool:
-    """Whether every detection's covariance is one :func:`_covariance` accepts (else unsure)."""
+def _plain_covariances(records: Iterable[tuple[Vector, Matrix]]) -> bool:
+    """Whether every covariance is one :func:`_covariance` accepts (else unsure).
+
+    ``records`` are ``(vector, covariance)`` pairs: the covariance must be of the vector's size.
+    """
     stacks: dict[int, list[Matrix]] = {}
     isclose = math.isclose
-    for detection in detections:
-        size, covariance = len(detection.position), detection.covariance
+    for vector, covariance in records:
+        size = len(vector)
         if len(covariance) != size:
             return False
         for i, row in enumerate(covariance):
@@ -934,7 +937,7 @@ def _decode_detections(payload: bytes) -> Detections | None:
     if (
         not _valid_ascii_ids([body.robot, *[detection.target for detection in detections]])
         or not "".join(names).isascii()
-        or not _plain_covariances(detections)
+        or not _plain_covariances((d.position, d.covariance) for d in detections)
     ):
         return None
     return _construct(
@@ -945,13 +948,6 @@ def _decode_detections(payload: bytes) -> Detections | None:
         detections=tuple(detections),
         yaw_std_rad=body.yaw_std_rad,
     )
-
-
-_ONE_PASS: dict[str, Callable[[bytes], Message | None]] = {
-    "edges": _decode_edges,
-    "detections": _decode_detections,
-}
-"""The kinds decoded in one pass first (the checked path decides whatever they decline)."""
 
 
 @dataclass(frozen=True)
@@ -1189,18 +1185,19 @@ class ControlGraphMessage(Message):
         return None
 
 
-@dataclass(frozen=True)
-class MeasurementReport:
+class MeasurementReport(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One of a robot's measurements for the fused estimator: ``target - robot``, compass frame.
 
     ``offset`` (metres) and ``covariance`` (m^2, symmetric positive semi-definite) are the
     filtered track of ``(target, config)``, known range bias removed when the agent corrects it.
+    A frozen record (a :class:`msgspec.Struct`, so that a measurements message decodes into it
+    directly); built in code it checks nothing: a :class:`Measurements` message holding it does.
     """
 
-    target: str
-    config: str
-    offset: Vector
-    covariance: Matrix
+    target: _WireId
+    config: _WireName
+    offset: _WirePosition
+    covariance: _WireCovariance
 
     def to_wire(self) -> dict[str, Any]:  # noqa: D102
         return {
@@ -1282,6 +1279,61 @@ class Measurements(Message):
         )
 
 
+# -- decoding a measurements message in one pass (msgspec) -----------------------------------
+#
+# What a fused agent does with every peer's measurement set, every round. As for detections:
+# the schema (``MeasurementReport``'s fields, the body below) is checked by msgspec while it
+# decodes; ids, ASCII configs, offsets of one dimension, no self-measurement, no duplicate pair
+# and each covariance (``_plain_covariances``) after it. Anything declined takes the checked
+# path (msgpack, then Measurements.from_body), which gives the verdict and its message.
+# ``tests/unit/test_messages_measurements_decoder.py`` checks both paths agree.
+
+
+class _WireMeasurements(msgspec.Struct, forbid_unknown_fields=True):
+    robot: _WireId
+    stamp: _WireStamp
+    seq: _WireCounter
+    measurements: Annotated[list[MeasurementReport], msgspec.Meta(max_length=MAX_EDGES)]
+
+
+class _WireMeasurementsEnvelope(msgspec.Struct, forbid_unknown_fields=True):
+    v: Literal[1]  # VERSION: the integer (msgspec takes no bool or float for it)
+    kind: Literal["measurements"]
+    body: _WireMeasurements
+
+
+_MEASUREMENTS_DECODER = msgspec.msgpack.Decoder(_WireMeasurementsEnvelope)
+
+
+def _decode_measurements(payload: bytes) -> Measurements | None:
+    """The measurements message in ``payload`` if the one-pass decoder accepts it, else ``None``."""
+    try:
+        body = _MEASUREMENTS_DECODER.decode(payload).body
+    except Exception:  # a validation error, malformed msgpack, too deep: the checked path says
+        return None
+    robot, reports = body.robot, body.measurements
+    targets = [m.target for m in reports]
+    if (
+        robot in targets  # a robot measuring itself
+        or len({(m.target, m.config) for m in reports}) != len(reports)  # a duplicate
+        or len({len(m.offset) for m in reports}) > 1  # offsets of different dimensions
+        or not _valid_ascii_ids([robot, *targets])
+        or not "".join([m.config for m in reports]).isascii()
+        or not _plain_covariances((m.offset, m.covariance) for m in reports)
+    ):
+        return None
+    return _construct(
+        Measurements, robot=robot, stamp=body.stamp, seq=body.seq, measurements=tuple(reports)
+    )
+
+
+_ONE_PASS: dict[str, Callable[[bytes], Message | None]] = {
+    "edges": _decode_edges,
+    "detections": _decode_detections,
+    "measurements": _decode_measurements,
+}
+"""The kinds decoded in one pass first (the checked path decides whatever they decline)."""
+
 _KINDS: dict[str, type[Message]] = {
     cls.kind: cls for cls in (Detections, Edges, Pose, ControlGraphMessage, Measurements)
 }
@@ -1306,9 +1358,9 @@ def decode(payload: bytes, *, expected: str | None = None) -> Message:
     Whatever the bytes, the only exception is :class:`RemoteProtocolError`, and a message that
     is returned can be encoded again (:func:`encode`) to a payload that decodes equal.
 
-    An ``expected`` edges or detections message (a coordinator's and an agent's steady traffic)
-    is first decoded in one pass, validated by msgspec as it is read; whatever that declines
-    is decided by the checked path below, with its messages.
+    An ``expected`` edges, detections or measurements message (a coordinator's and an agent's
+    steady traffic) is first decoded in one pass, validated by msgspec as it is read; whatever
+    that declines is decided by the checked path below, with its messages.
 
     Raises
     ------
