@@ -1069,6 +1069,24 @@ class AgentCore:
         link = graph.parents.get(self.robot_id)
         return link.parent if link else None
 
+    def graph_behind_parent(self, now: float) -> int | None:
+        """Our local anchor's epoch when its fresh pose carries a newer graph than ours, else None.
+
+        The elected coordinator re-announces its graph every second, so a parent that stays
+        ahead of us means our session no longer hears the graph it follows (the node's cue to
+        reopen its session; :class:`ctrlgraph.runtime.node.Node`).
+        """
+        graph, parent = self.graph, self.parent_in_graph()
+        if graph is None or parent is None:
+            return None
+        received = self.poses.get(parent)
+        if received is None:
+            return None
+        pose, at = received
+        if not 0.0 <= now - at <= self.config.pose_timeout_s or pose.version <= graph.version:
+            return None
+        return pose.epoch
+
     # -- alignment --------------------------------------------------------------------------
     def _on_pose(self, message: Pose, now: float, out: list[Command]) -> None:
         if message.robot == self.robot_id:

@@ -79,9 +79,12 @@ EDGES_SILENCE_S = 5.0
 coordinator candidate subscribes to edges again."""
 EDGES_REOPEN_S = 15.0
 """Silent that long (three subscriptions later), the node reopens its Zenoh session."""
+"""How long our local anchor may stay silent (while its token is up) before we subscribe again."""
 REOPEN_INTERVAL_S = 60.0
 """At most one reopening of the session in this long."""
-"""How long our local anchor may stay silent (while its token is up) before we subscribe again."""
+GRAPH_BEHIND_S = 5.0
+"""How long our local anchor's pose may carry a newer graph than ours (its coordinator
+re-announces every second) before the node reopens its session."""
 MAX_LIVE = MAX_ROBOTS
 """Most robots (and, separately, coordinator candidates) a node takes from liveliness tokens."""
 _SHOWN_NAMES = 10
@@ -157,6 +160,7 @@ class Node:
         self._edges_checked_at = -math.inf
         self._edges_resubscribed_at = -math.inf
         self._reopened_at = -math.inf
+        self._behind_since: float | None = None  # since when our local anchor is ahead of us
         self._taken_up: set[str] = set()
         self._own_pose: bytes | None = None  # served to a new child's query
         self._tasks: set[asyncio.Task[None]] = set()
@@ -519,6 +523,7 @@ class Node:
         self._summarise(now)
         self._check_parent(now)
         self._check_edges(now)
+        self._check_graph(now)
         self._resync(now)
 
     # -- anti-entropy: what Zenoh failed to deliver after a link stall ------------------------
@@ -589,17 +594,40 @@ class Node:
         )
         self._subscribe_edges()
 
+    def _check_graph(self, now: float) -> None:
+        """Reopen the session when our local anchor stays ahead of our graph.
+
+        Its pose carrying a newer graph than ours for :data:`GRAPH_BEHIND_S`, while the elected
+        coordinator re-announces every second, means our session no longer hears that graph or
+        that coordinator's token (measured: after a flood of fake tokens, robot 5 of a 6-robot
+        team lost coordinator 1's token for good, so it would not follow 1's graphs, and stayed
+        stale at epoch 5 while its local anchor was at epoch 9). At most every
+        :data:`REOPEN_INTERVAL_S`, as the other reopenings.
+        """
+        ahead = None if self.agent is None else self.agent.graph_behind_parent(now)
+        if ahead is None or self._behind_since is None or now < self._behind_since:
+            self._behind_since = None if ahead is None else now
+            return
+        if now - self._behind_since < GRAPH_BEHIND_S:
+            return
+        if 0.0 <= now - self._reopened_at < REOPEN_INTERVAL_S:
+            return
+        assert self.agent is not None and self.agent.graph is not None
+        self._behind_since = None
+        self._reopen_because(
+            now,
+            f"local anchor {self.agent.parent_in_graph()} has been at epoch {ahead} and we at "
+            f"{self.agent.graph.epoch} for {GRAPH_BEHIND_S:.0f} s or more",
+        )
+
     def _reopen(self, now: float, robots: list[str], why: str) -> None:
+        self._reopen_because(now, f"edges of robot(s) {_names(natural_sorted(robots))} {why}")
+
+    def _reopen_because(self, now: float, what: str) -> None:
         self._reopened_at = now
         for robot in self._edges_heard:
             self._edges_heard[robot] = now  # the new session's links need a moment
-        shown = natural_sorted(robots)
-        self.log.warning(
-            "[%s] edges of robot(s) %s %s: reopening the Zenoh session",
-            self.name,
-            _names(shown),
-            why,
-        )
+        self.log.warning("[%s] %s: reopening the Zenoh session", self.name, what)
         task = asyncio.get_running_loop().create_task(self._reopen_session())
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)

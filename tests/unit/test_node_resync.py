@@ -18,6 +18,7 @@ from ctrlgraph.runtime.memory import MemoryNetwork, MemoryTransport
 from ctrlgraph.runtime.node import (
     EDGES_REOPEN_S,
     EDGES_SILENCE_S,
+    GRAPH_BEHIND_S,
     PARENT_SILENCE_S,
     REOPEN_INTERVAL_S,
     RESYNC_S,
@@ -262,5 +263,65 @@ async def test_a_robot_counted_from_its_edges_alone_makes_the_node_reopen_its_se
     for k in range(20):  # not again before REOPEN_INTERVAL_S
         robot.publish(keys.robot_key("t", "1", "edges"), encode(Edges("1", clock.now(), 7 + k)))
         await run_for(clock, 1.0)
+    assert transport.reopened == 1
+    await node.close()
+
+
+async def test_a_local_anchor_ahead_of_our_graph_makes_the_node_reopen_its_session() -> None:
+    """Its poses carry a newer graph than ours for long: we no longer hear that graph.
+
+    The hostile suite's case: after a flood of fake tokens robot 5 lost coordinator 1's token
+    for good, so it would not follow 1's graphs, and stayed stale at epoch 5 while its local
+    anchor was at epoch 9.
+    """
+    network, clock = MemoryNetwork(), ManualClock(100.0)
+    transport = MemoryTransport(network)
+    node = Node(transport, team="t", agent=AgentConfig(team="t", robot_id="2"), clock=clock)
+    await node.start()
+    others = MemoryTransport(network)
+    for key in (keys.alive_coordinator_key("t", "c"), keys.alive_robot_key("t", "1")):
+        others.declare_token(key)
+    graph = ControlGraphMessage(
+        epoch=1,
+        coordinator="c",
+        anchor="1",
+        parents={"2": ParentLink("1", "cam")},
+        frames=(FrameInfo("1", ("1", "2")),),
+        members=("1", "2"),
+        objective="error",
+        criterion="mean",
+        policy="neutral",
+        stamp=100.0,
+        term=100_000,
+    )
+    await settle()
+    others.publish(keys.control_graph_key("t", "c"), encode(graph))
+    await settle()
+    assert node.agent is not None and node.agent.graph is not None
+
+    async def parent_at(epoch: int, seconds: float) -> None:
+        for _ in range(round(seconds / 0.5)):
+            pose = Pose(
+                "1",
+                "1",
+                epoch,
+                None,
+                (0.0, 0.0),
+                ((1e-4, 0.0), (0.0, 1e-4)),
+                0,
+                "aligned",
+                clock.now(),
+                term=100_000,
+            )
+            others.publish(keys.robot_key("t", "1", "pose"), encode(pose))
+            await run_for(clock, 0.5)
+
+    await parent_at(1, 2 * GRAPH_BEHIND_S)  # in step with us: nothing to heal
+    assert transport.reopened == 0
+    await parent_at(2, GRAPH_BEHIND_S - 1.0)  # ahead, but not for long yet
+    assert transport.reopened == 0
+    await parent_at(2, 2.0)
+    assert transport.reopened == 1 and node.stats.reopened == 1
+    await parent_at(2, 3 * GRAPH_BEHIND_S)  # not again before REOPEN_INTERVAL_S
     assert transport.reopened == 1
     await node.close()
