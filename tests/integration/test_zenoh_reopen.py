@@ -15,6 +15,22 @@ from tests.integration.conftest import wait_for
 pytestmark = pytest.mark.asyncio
 
 
+async def publish_until(transport, key: str, payload: bytes, received) -> None:
+    """Put ``payload`` on ``key`` every 20 ms until ``received()`` (puts before a peer knows
+    of a fresh session again are lost: keep going)."""
+
+    async def keep_publishing() -> None:
+        while True:
+            transport.publish(key, payload)
+            await asyncio.sleep(0.02)
+
+    task = asyncio.create_task(keep_publishing())
+    try:
+        await wait_for(received, timeout_s=20.0)
+    finally:
+        task.cancel()
+
+
 async def test_reopen_keeps_every_declaration_working(sessions) -> None:
     a = await sessions(listen=True)
     b = await sessions()
@@ -39,16 +55,7 @@ async def test_reopen_keeps_every_declaration_working(sessions) -> None:
     await wait_for(lambda: alive_at_a.count(("t/alive/b", True)) >= 2, timeout_s=20.0)
 
     # The subscription still delivers (puts before b knows of it again are lost: keep going).
-    async def keep_publishing() -> None:
-        while True:
-            b.publish("t/x", b"after")
-            await asyncio.sleep(0.02)
-
-    task = asyncio.create_task(keep_publishing())
-    try:
-        await wait_for(lambda: ("t/x", b"after") in samples, timeout_s=20.0)
-    finally:
-        task.cancel()
+    await publish_until(b, "t/x", b"after", lambda: ("t/x", b"after") in samples)
     # The queryable answers, and a handle from before the reopening undeclares on the new one.
     assert await b.get("t/q", timeout_s=2.0) == [("t/q", b"answer from a")]
     a_token.close()
@@ -57,16 +64,7 @@ async def test_reopen_keeps_every_declaration_working(sessions) -> None:
     seen_at_b: list[bytes] = []
     b.subscribe("u/x", lambda k, p: seen_at_b.append(p), lossy=False)
 
-    async def a_publishing() -> None:
-        while True:
-            a.publish("u/x", b"from a")
-            await asyncio.sleep(0.02)
-
-    task = asyncio.create_task(a_publishing())
-    try:
-        await wait_for(lambda: b"from a" in seen_at_b, timeout_s=20.0)
-    finally:
-        task.cancel()
+    await publish_until(a, "u/x", b"from a", lambda: b"from a" in seen_at_b)
 
 
 async def test_reopen_after_close_does_nothing(sessions) -> None:
@@ -105,13 +103,4 @@ async def test_what_is_declared_or_queried_while_reopening_works_on_the_fresh_se
     await wait_for(lambda: ("t/alive/new", True) in alive_at_b, timeout_s=20.0)
     assert await a.get("t/q", timeout_s=5.0) == [("t/q", b"answer from b")]
 
-    async def keep_publishing() -> None:
-        while True:
-            b.publish("t/x", b"after")
-            await asyncio.sleep(0.02)
-
-    task = asyncio.create_task(keep_publishing())
-    try:
-        await wait_for(lambda: b"after" in samples, timeout_s=20.0)
-    finally:
-        task.cancel()
+    await publish_until(b, "t/x", b"after", lambda: b"after" in samples)

@@ -31,6 +31,33 @@ from tests.memteam import settle
 pytestmark = pytest.mark.asyncio
 
 
+async def follow_robot_1(network: MemoryNetwork) -> MemoryTransport:
+    """Coordinator ``c`` and robot 1 live, and ``c``'s graph: robot 2 follows robot 1.
+
+    Returns the transport that speaks for them.
+    """
+    others = MemoryTransport(network)
+    for key in (keys.alive_coordinator_key("t", "c"), keys.alive_robot_key("t", "1")):
+        others.declare_token(key)
+    graph = ControlGraphMessage(
+        epoch=1,
+        coordinator="c",
+        anchor="1",
+        parents={"2": ParentLink("1", "cam")},
+        frames=(FrameInfo("1", ("1", "2")),),
+        members=("1", "2"),
+        objective="error",
+        criterion="mean",
+        policy="neutral",
+        stamp=100.0,
+        term=100_000,
+    )
+    await settle()
+    others.publish(keys.control_graph_key("t", "c"), encode(graph))
+    await settle()
+    return others
+
+
 async def test_a_token_the_subscription_missed_is_taken_up_at_the_next_resync() -> None:
     network, clock = MemoryNetwork(), ManualClock(100.0)
     node = Node(
@@ -60,25 +87,7 @@ async def test_a_silent_local_anchor_is_subscribed_to_again() -> None:
         MemoryTransport(network), team="t", agent=AgentConfig(team="t", robot_id="2"), clock=clock
     )
     await node.start()
-    others = MemoryTransport(network)
-    for key in (keys.alive_coordinator_key("t", "c"), keys.alive_robot_key("t", "1")):
-        others.declare_token(key)
-    graph = ControlGraphMessage(
-        epoch=1,
-        coordinator="c",
-        anchor="1",
-        parents={"2": ParentLink("1", "cam")},
-        frames=(FrameInfo("1", ("1", "2")),),
-        members=("1", "2"),
-        objective="error",
-        criterion="mean",
-        policy="neutral",
-        stamp=100.0,
-        term=100_000,
-    )
-    await settle()
-    others.publish(keys.control_graph_key("t", "c"), encode(graph))
-    await settle()
+    others = await follow_robot_1(network)
     parent_key = keys.robot_key("t", "1", "pose")
     assert any(s[0] == parent_key for s in network.subscribers)  # following its local anchor
     # Nothing ever arrives from robot 1, though its token is up: to the node, that is what an
@@ -278,25 +287,7 @@ async def test_a_local_anchor_ahead_of_our_graph_makes_the_node_reopen_its_sessi
     transport = MemoryTransport(network)
     node = Node(transport, team="t", agent=AgentConfig(team="t", robot_id="2"), clock=clock)
     await node.start()
-    others = MemoryTransport(network)
-    for key in (keys.alive_coordinator_key("t", "c"), keys.alive_robot_key("t", "1")):
-        others.declare_token(key)
-    graph = ControlGraphMessage(
-        epoch=1,
-        coordinator="c",
-        anchor="1",
-        parents={"2": ParentLink("1", "cam")},
-        frames=(FrameInfo("1", ("1", "2")),),
-        members=("1", "2"),
-        objective="error",
-        criterion="mean",
-        policy="neutral",
-        stamp=100.0,
-        term=100_000,
-    )
-    await settle()
-    others.publish(keys.control_graph_key("t", "c"), encode(graph))
-    await settle()
+    others = await follow_robot_1(network)
     assert node.agent is not None and node.agent.graph is not None
 
     async def parent_at(epoch: int, seconds: float) -> None:
