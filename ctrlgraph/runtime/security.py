@@ -40,8 +40,9 @@ import datetime
 import ipaddress
 import json
 import os
+import stat
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -112,6 +113,8 @@ class SecureTeam:
     observers: tuple[str, ...]
     world: bool
     reserved: tuple[str, ...] = ()  # robot ids in the rules that have no certificate yet
+    # where the manifest was read (load_team), so that missing_principals checks the files too
+    directory: Path | None = field(default=None, compare=False, repr=False)
 
     def principals(self) -> list[Principal]:
         """Every principal that holds files, in a stable order."""
@@ -268,20 +271,36 @@ def _cert_pem(cert: Any) -> bytes:
     return data
 
 
+def _write(path: Path, data: bytes, mode: int, *, clear: int = 0o777) -> None:
+    """Write ``data`` to ``path``, its permission bits under ``clear`` set as in ``mode``.
+
+    The others are what the umask left of ``mode`` (or an existing file had).
+    """
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
+    with os.fdopen(fd, "wb") as file:
+        now = stat.S_IMODE(os.fstat(fd).st_mode)
+        os.fchmod(fd, (now & ~clear) | (mode & clear))
+        file.write(data)
+
+
 def write_private(path: Path, data: bytes) -> None:
     """Write a secret: created with mode 0600 (never readable by others, even for a moment)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    try:
-        os.fchmod(fd, 0o600)
-        os.write(fd, data)
-    finally:
-        os.close(fd)
+    _write(path, data, 0o600)
+
+
+def write_public(path: Path, data: bytes) -> None:
+    """Write a file others may read but never change: at most 0644 (a stricter umask stays).
+
+    A certificate or config others could write would let anyone on the machine swap in another
+    CA or switch the access control off.
+    """
+    _write(path, data, 0o644, clear=0o022)
 
 
 def write_key_and_cert(directory: Path, stem: str, key: Any, cert: Any) -> None:
-    """``<stem>.key`` (0600) and ``<stem>.pem`` in ``directory``."""
+    """``<stem>.key`` (0600) and ``<stem>.pem`` (0644) in ``directory``."""
     write_private(directory / f"{stem}.key", _key_pem(key))
-    (directory / f"{stem}.pem").write_bytes(_cert_pem(cert))
+    write_public(directory / f"{stem}.pem", _cert_pem(cert))
 
 
 # -- access control and configs ----------------------------------------------------------------
@@ -436,11 +455,12 @@ def _config_text(team: SecureTeam, principal: Principal, rules: _Rules | None = 
 def _write_config(
     directory: Path, team: SecureTeam, principal: Principal, rules: _Rules | None = None
 ) -> None:
-    (directory / f"{principal.name}.json5").write_text(_config_text(team, principal, rules))
+    path = directory / f"{principal.name}.json5"
+    write_public(path, _config_text(team, principal, rules).encode())
 
 
 def _write_manifest(directory: Path, team: SecureTeam) -> None:
-    (directory / MANIFEST).write_text(json.dumps(team.to_json(), indent=2) + "\n")
+    write_public(directory / MANIFEST, (json.dumps(team.to_json(), indent=2) + "\n").encode())
 
 
 # -- the team directory ------------------------------------------------------------------------
@@ -488,6 +508,11 @@ def init_team(
         raise SecurityError(str(err)) from None
     if not robots:
         raise SecurityError("the team has no robots")
+    for rid in reserve:
+        if rid in robots:
+            raise SecurityError(f"--reserve {rid}: robot {rid!r} is already in the team")
+        if reserve.count(rid) > 1:
+            raise SecurityError(f"--reserve {rid}: given more than once")
     _check_names([*robots, *reserve], observers, world)
     if directory.exists() and not directory.is_dir():
         raise SecurityError(f"--out {directory}: exists and is not a directory")
@@ -522,6 +547,7 @@ def load_team(directory: Path) -> SecureTeam:
             observers=tuple(str(o) for o in data["observers"]),
             world=bool(data["world"]),
             reserved=tuple(str(r) for r in data.get("reserved", ())),
+            directory=directory,
         )
     except FileNotFoundError:
         raise SecurityError(
@@ -618,6 +644,19 @@ def config_path(directory: Path, name: str) -> Path:
 
 
 def missing_principals(team: SecureTeam, names: Iterable[str]) -> list[str]:
-    """The ``names`` that hold no files in ``team``."""
+    """The ``names`` that hold no files in ``team``.
+
+    A name the manifest lists is missing too if the team directory (when ``team`` was read from
+    one) lacks its key, certificate or config, or the CA's certificate.
+    """
     held = {p.name for p in team.principals()}
+    directory = team.directory
+    if directory is not None:
+        ca = (directory / CA_CERT).is_file()
+        held = {
+            name
+            for name in held
+            if ca
+            and all((directory / f"{name}{ext}").is_file() for ext in (".key", ".pem", ".json5"))
+        }
     return [name for name in names if name not in held]

@@ -76,6 +76,50 @@ def test_init_makes_the_same_structure_every_time_with_private_keys(tmp_path: Pa
         assert "listen" not in config and "connect" not in config  # endpoints from flags
 
 
+def test_a_permissive_umask_leaves_nothing_writable_or_readable_by_others(tmp_path: Path) -> None:
+    import os
+
+    previous = os.umask(0)
+    try:
+        init_team(tmp_path / "d", "demo", ["1", "2"], reserve=["7"])
+        add_robot(tmp_path / "d", "7")
+        add_robot(tmp_path / "d", "8", update_others=True)  # rewrites the others' configs
+    finally:
+        os.umask(previous)
+    for path in (tmp_path / "d").iterdir():
+        mode = stat.S_IMODE(path.stat().st_mode)
+        assert mode == (0o600 if path.suffix == ".key" else 0o644), (path.name, oct(mode))
+    assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o700
+
+
+def test_a_strict_umask_stays_strict(tmp_path: Path) -> None:
+    import os
+
+    previous = os.umask(0o077)
+    try:
+        init_team(tmp_path / "d", "demo", ["1"])
+    finally:
+        os.umask(previous)
+    for path in (tmp_path / "d").iterdir():
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path.name
+
+
+def test_missing_principals_checks_the_files_of_a_team_directory(tmp_path: Path) -> None:
+    from ctrlgraph.runtime.security import missing_principals
+
+    out = tmp_path / "d"
+    init_team(out, "demo", ["1", "2", "3"], reserve=["7"])
+    wanted = ["1", "2", "3", "observer", "world", "7"]
+    assert missing_principals(load_team(out), wanted) == ["7"]  # reserved: no files yet
+    (out / "2.json5").unlink()
+    (out / "3.key").unlink()
+    assert missing_principals(load_team(out), wanted) == ["2", "3", "7"]
+    (out / "ca.pem").unlink()
+    assert missing_principals(load_team(out), wanted) == wanted
+    # a manifest alone (not read from a directory) is only the names
+    assert missing_principals(SecureTeam("demo", ("1",), ("observer",), False), ["1", "x"]) == ["x"]
+
+
 def test_certificates_name_their_principal_and_chain_to_the_ca(tmp_path: Path) -> None:
     from cryptography import x509
     from cryptography.x509.oid import NameOID
@@ -184,15 +228,29 @@ def test_add_robot_of_an_unreserved_id_needs_consent_and_keeps_keys(tmp_path: Pa
             ["secure", "init", str(EXAMPLES / "line3.json"), "--out", "{d}/y", "--observer", "ca"],
             "reserved",
         ),
+        (
+            ["secure", "init", str(EXAMPLES / "line3.json"), "--out", "{d}/y", "--reserve", "2"],
+            "--reserve 2: robot '2' is already in the team",
+        ),
+        (
+            ["secure", "init", "LINE3", "--out", "{d}/y", "--reserve", "7", "--reserve", "7"],
+            "--reserve 7: given more than once",
+        ),
+        (["secure", "init", "{d}/bad.json", "--out", "{d}/y"], "not valid json"),
+        (["secure", "init", str(EXAMPLES / "line3.json"), "--out", "{d}/bad.json"], "not a dir"),
+        (["secure", "add-robot", str(EXAMPLES), "5"], "not a team directory"),
     ],
 )
 def test_careless_secure_command_lines_are_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
 ) -> None:
+    argv = [str(EXAMPLES / "line3.json") if a == "LINE3" else a for a in argv]
+    (tmp_path / "bad.json").write_text('{"team": "bad", "robots": [')
     status = main([a.replace("{d}", str(tmp_path)) for a in argv])
     err = capsys.readouterr().err
     assert status == 2
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "y").exists()  # nothing half-made
 
 
 def test_init_refuses_to_overwrite_a_team(
@@ -306,6 +364,8 @@ def test_up_secure_runs_every_process_on_its_own_principal_over_tls(tmp_path: Pa
         ("none", [], "not a team directory"),
         ("other-team", [], "made for team 'other'"),
         ("no-world", [], "no certificate for world"),
+        ("no-config-for-2", [], "no certificate for 2"),
+        ("no-key-for-3", [], "no certificate for 3"),
         ("ok", ["--listen", "tcp/127.0.0.1:0"], "TLS only"),
         ("ok", ["--seed-endpoint", "tcp/127.0.0.1:7447"], "TLS only"),
     ],
@@ -321,6 +381,10 @@ def test_careless_up_secure_is_one_line(
     if setup != "none":
         team = "other" if setup == "other-team" else name
         init_team(out, team, ["1", "2", "3"], world=setup != "no-world")
+    if setup == "no-config-for-2":
+        (out / "2.json5").unlink()  # the agent would otherwise start and exit at once
+    if setup == "no-key-for-3":
+        (out / "3.key").unlink()
     status = main(["up", str(team_file), "--secure", str(out), *extra])
     err = capsys.readouterr().err
     assert status == 2
