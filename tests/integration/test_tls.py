@@ -335,3 +335,87 @@ async def test_a_reserved_robot_admitted_later_joins_nodes_whose_files_never_cha
     await speak(seven, team_key("robot", "7", "pose"), [team_key("robot", "1", "pose")], heard)
     await until(lambda: team_key("alive", "robot", "7") in heard.alive, "robot 7's token")
     assert heard.count(team_key("robot", "1", "pose")) == 0  # and still only for itself
+
+
+def reply_with(reply_keys: list[str]) -> Callable[[object], None]:
+    """A raw Zenoh queryable callback that answers every query on each of ``reply_keys``."""
+
+    def answer(query) -> None:  # type: ignore[no-untyped-def]
+        for key in reply_keys:
+            query.reply(key, b"forged")
+
+    return answer
+
+
+@pytest.mark.parametrize("rules", ["enforced", "loosened"])
+async def test_wildcards_deletes_and_replies_speak_only_for_the_robot_too(
+    opened, team_dir: Path, tmp_path: Path, rules: str
+) -> None:
+    """Robot 2's certificate, through raw Zenoh: key expressions wider than its own (which a rule
+    matching by intersection would let through), a delete of another robot's key, tokens on
+    wildcards, and queryables on its own keys that reply on other robots' keys."""
+    seed = endpoint()
+    if rules == "enforced":
+        one_config, two_config = str(team_dir / "1.json5"), str(team_dir / "2.json5")
+    else:  # the control: the same session with the rules off
+        one_config = loosened(team_dir, "1", tmp_path)
+        two_config = loosened(team_dir, "2", tmp_path)
+    one = await opened(one_config, listen=seed)
+    heard = Heard(one)
+    two = await opened(two_config, connect=seed)
+    wide = [
+        team_key("robot", "*", "pose"),
+        team_key("robot", "**"),
+        team_key("**"),
+        team_key("robot", "2$*", "pose"),  # "2", but also "20", "21", ...
+        team_key("control_graph", "*"),
+    ]
+    wide_tokens = [
+        team_key("alive", "robot", "*"),
+        team_key("alive", "coordinator", "*"),
+        team_key("alive", "**"),
+    ]
+    for key in wide_tokens:
+        two.declare_token(key)
+    queryables = [  # on its own keys (allowed), answering on others' keys too; one wide
+        two.session.declare_queryable(
+            team_key("control_graph", "2"),
+            reply_with([team_key("control_graph", "1"), team_key("control_graph", "2")]),
+        ),
+        two.session.declare_queryable(
+            team_key("robot", "2", "**"),
+            reply_with([team_key("robot", "3", "pose"), team_key("robot", "2", "pose")]),
+        ),
+        two.session.declare_queryable(
+            team_key("robot", "*", "edges"), reply_with([team_key("robot", "4", "edges")])
+        ),
+    ]
+    try:
+        for _ in range(5):
+            two.session.delete(team_key("robot", "3", "pose"))
+        # the wide puts, then its own pose (in order on the link), until 20 of its own arrived
+        await speak(two, team_key("robot", "2", "pose"), wide, heard)
+        replied = set()
+        for selector in (
+            team_key("control_graph", "*"),
+            team_key("robot", "*", "pose"),
+            team_key("robot", "4", "edges"),
+        ):
+            replied |= {key for key, _ in await one.get(selector, timeout_s=3.0)}
+        if rules == "enforced":
+            assert [k for k in heard.keys if k in wide or k == team_key("robot", "3", "pose")] == []
+            assert heard.alive.isdisjoint(wide_tokens)
+            # its replies on its own keys are the control: they arrive, the others' do not
+            assert replied == {team_key("control_graph", "2"), team_key("robot", "2", "pose")}
+        else:
+            await until(lambda: set(wide_tokens) <= heard.alive, "the wide tokens")
+            assert set(wide) <= set(heard.keys)
+            assert team_key("robot", "3", "pose") in heard.keys  # the delete
+            assert {
+                team_key("control_graph", "1"),
+                team_key("robot", "3", "pose"),
+                team_key("robot", "4", "edges"),
+            } <= replied
+    finally:
+        for queryable in queryables:
+            queryable.undeclare()
