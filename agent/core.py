@@ -10,7 +10,13 @@ it :class:`Event` objects and carries out the returned :class:`~protocol.command
   :data:`MAX_TRACKS`) and publishes them at once when connectivity changes, when an edge drifts
   -- the mean or the spread of any of its error or cost distributions moves by more than
   ``drift_threshold`` (relative), or a component appears or goes; checked at most every
-  ``drift_min_interval_s`` -- and otherwise every ``edges_heartbeat_s``.
+  ``drift_min_interval_s`` -- and otherwise every ``edges_heartbeat_s``. An edge's sensor model
+  is evaluated at the median of its latest :data:`DISTANCE_SAMPLES` detections' distances.
+- **Tracks.** One constant-velocity Kalman filter per ``(target, config)``
+  (:class:`~agent.tracking.NeighbourTrack`), which runs only when its estimate is used: a
+  detection waits in its track's queue until the track is read (:data:`PENDING_MAX`), so the
+  neighbours that are not the local anchor cost no filter steps (with the fused estimator,
+  every track is read at every round).
 - **Control graph.** It follows announcements through a :class:`~protocol.election.GraphFollower`,
   the acceptance rule every peer shares: only from the coordinator it sees elected, only with a
   greater fence ``(term, epoch, coordinator)`` than the one it follows; its poses carry the
@@ -93,7 +99,7 @@ import dataclasses
 import enum
 import math
 import re
-from collections import Counter, OrderedDict
+from collections import Counter, OrderedDict, deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal
@@ -170,6 +176,16 @@ SIGHT_PERIOD_MAX_S = 1.0
 """Longer gaps between detections messages are silences, not the perception's period (so the
 sight timeout is at most ``max(detection_timeout_s, SIGHT_PERIODS * SIGHT_PERIOD_MAX_S)``)."""
 _SIGHT_PERIOD_WEIGHT = 0.2  # the newest gap's weight in the period's moving average
+PENDING_MAX = 32
+"""Most detections of one track kept for its filter until it is read (3.2 s at 10 Hz: longer
+than ``gate_reset_s``). A track's Kalman filter runs when its estimate is used -- the local
+anchor's track at every detections message, every track with the fused estimator -- and then
+takes its pending detections in order, exactly as if it had taken each as it came. A track not
+read for more than this many detections restarts from the ones kept: the other neighbours cost
+no filter steps, and the one that becomes the local anchor starts from its last 3 s."""
+DISTANCE_SAMPLES = 5
+"""An edge's distance (for its sensor model) is the median of this many latest detections: as
+steady as the filtered distance, robust to a gross failure, and free of the filter."""
 MAX_POSES = 16
 """Most other robots whose latest pose is kept (the local anchor's is always among them)."""
 _MAX_UNKNOWN_CONFIGS = 64  # sensor configurations without a model that are warned about
@@ -410,10 +426,30 @@ EstimateResult = Estimate | Hold | NoEstimate
 
 @dataclass
 class _Observation:
+    """What we know of one ``(target, config)`` besides its filter.
+
+    The latest detection's models, when it was seen, its recent distances, and the detections
+    its filter has not taken yet (:meth:`AgentCore._track`).
+    """
+
     target_kind: str
     error: Mapping[str, Distribution] | None
     cost: Mapping[str, Distribution] | None
     last_seen: float
+    # (offset, covariance, stamp) in the compass frame, oldest first; at most PENDING_MAX
+    pending: deque[tuple[FloatArray, FloatArray, float]] = field(
+        default_factory=lambda: deque(maxlen=PENDING_MAX)
+    )
+    overflowed: bool = False  # pending dropped a detection: the filter restarts from pending
+    distances: deque[float] = field(default_factory=lambda: deque(maxlen=DISTANCE_SAMPLES))
+
+    def distance_m(self) -> float:
+        """The median of the latest :data:`DISTANCE_SAMPLES` detections' distances."""
+        ordered = sorted(self.distances)
+        middle = len(ordered) // 2
+        if len(ordered) % 2:
+            return ordered[middle]
+        return 0.5 * (ordered[middle - 1] + ordered[middle])
 
 
 _AGE = re.compile(r",? [0-9.]+ s old")  # the age in a reason ("... (aligned, 0.1 s old)")
@@ -541,7 +577,8 @@ class AgentCore:
         self._pose_key = keys.robot_key(config.team, config.robot_id, "pose")
         self._edges_key = keys.robot_key(config.team, config.robot_id, "edges")
         self._measurements_key = keys.robot_key(config.team, config.robot_id, "measurements")
-        self.tracks: dict[tuple[str, str], NeighbourTrack] = {}
+        # The filters, each as of its last read (:meth:`_track`; :attr:`tracks` reads them all).
+        self._tracks: dict[tuple[str, str], NeighbourTrack] = {}
         # In the order last seen (the least recently seen first): the tracks to evict.
         self._observed: OrderedDict[tuple[str, str], _Observation] = OrderedDict()
         self._unknown_configs: set[str] = set()
@@ -578,9 +615,11 @@ class AgentCore:
             if config.gate_probability is None
             else chi_square_gate(config.gate_probability, config.dims)
         )
-        self.gated: Counter[tuple[str, str]] = Counter()  # rejected detections per track key
-        self.gated_total = 0
-        self.gate_restarts = 0  # tracks restarted after gate_reset_s of rejections
+        # What the gates rejected, as far as the filters have taken their detections (the
+        # properties without the underscore bring every track up to date first).
+        self._gated: Counter[tuple[str, str]] = Counter()  # rejected detections per track key
+        self._gated_total = 0
+        self._gate_restarts = 0  # tracks restarted after gate_reset_s of rejections
         self._gated_reported = 0
         self._gate_report_time = -math.inf
         # The fused estimator (None with the tree).
@@ -646,31 +685,28 @@ class AgentCore:
         dims = self.config.dims
         me = self.robot_id
         batch = [d for d in message.detections if len(d.position) == dims and d.target != me]
-        offsets, covariances, sane = self._turned_to_north(batch, message)
-        # A near-singular innovation gives inf or NaN, which the bounds checks catch, not a
-        # warning (one error state for the whole message: entering one costs a few us).
-        with np.errstate(all="ignore"):
-            k = 0
-            for detection in message.detections:
-                if len(detection.position) != dims:
-                    self._log_once(
-                        f"dims {len(detection.position)}",
-                        "warning",
-                        f"detection of {detection.target} has {len(detection.position)} "
-                        f"coordinates, this team is {dims}D; dropped (logged once)",
-                        out,
-                    )
-                    continue
-                if detection.target == me:
-                    continue
-                self._fuse(detection, offsets[k], covariances[k], sane[k], now, out)
-                k += 1
+        offsets, covariances, distances, sane = self._turned_to_north(batch, message)
+        k = 0
+        for detection in message.detections:
+            if len(detection.position) != dims:
+                self._log_once(
+                    f"dims {len(detection.position)}",
+                    "warning",
+                    f"detection of {detection.target} has {len(detection.position)} "
+                    f"coordinates, this team is {dims}D; dropped (logged once)",
+                    out,
+                )
+                continue
+            if detection.target == me:
+                continue
+            self._fuse(detection, offsets[k], covariances[k], distances[k], sane[k], now, out)
+            k += 1
         self._expire_tracks(now)
-        self._report_gating(now, out)
         if self.fusion is not None:
             self._fusion_round(now, out)
         self._maybe_publish_edges(now, out)
         self._reevaluate(now, Trigger.DETECTIONS, out)
+        self._report_gating(now, out)  # (after the filters the estimates used have run)
 
     def _note_period(self, now: float) -> None:
         """Update the perception's period with the gap since its previous message (our clock)."""
@@ -699,14 +735,14 @@ class AgentCore:
 
     def _turned_to_north(
         self, detections: list[Detection], message: Detections
-    ) -> tuple[FloatArray, FloatArray, list[bool]]:
-        """Each detection's offset and covariance in the compass frame, and whether they are sane.
+    ) -> tuple[FloatArray, FloatArray, list[float], list[bool]]:
+        """Each detection's offset, covariance, distance (compass frame) and whether it is sane.
 
         All at once (:func:`~agent.tracking.rotate_all_to_north`, the same bits as one by one).
         """
         if not detections:
             dims = self.config.dims
-            return np.zeros((0, dims)), np.zeros((0, dims, dims)), []
+            return np.zeros((0, dims)), np.zeros((0, dims, dims)), [], []
         positions = np.array([d.position for d in detections], dtype=np.float64)
         if self.config.correct_bias:
             positions = np.array(
@@ -719,22 +755,27 @@ class AgentCore:
             message.yaw_std_rad,
         )
         rows = covariances.reshape(len(detections), -1).tolist()
+        points = offsets.tolist()
         sane = [
             _all_within(offset, MAX_ABS_COORDINATE_M) and _all_within(row, MAX_ABS_COVARIANCE_M2)
-            for offset, row in zip(offsets.tolist(), rows, strict=True)
+            for offset, row in zip(points, rows, strict=True)
         ]
-        return offsets, covariances, sane
+        return offsets, covariances, [math.hypot(*point) for point in points], sane
 
     def _fuse(
         self,
         detection: Detection,
         offset: FloatArray,
         covariance: FloatArray,
+        distance: float,
         sane: bool,
         now: float,
         out: list[Command],
     ) -> None:
-        """Fuse one detection (turned to north) into its track, or start one; unless insane."""
+        """Note one detection (turned to north) for its track, unless insane.
+
+        The track's filter takes it when the track is next read (:meth:`_track`).
+        """
         if not sane:
             self._log_once(
                 "detection range",
@@ -746,16 +787,97 @@ class AgentCore:
             )
             return
         key = (detection.target, detection.config)
-        track = self.tracks.get(key)
-        if track is not None and abs(detection.stamp - track.last_update) <= (
-            self.config.track_reset_gap_s
-        ):
+        observation = self._observed.get(key)
+        if observation is None:
+            observation = _Observation(
+                detection.target_kind, detection.error or None, detection.cost, now
+            )
+            self._observed[key] = observation
+        else:  # the same observation, seen again: updated in place, now the most recent
+            observation.target_kind = detection.target_kind
+            observation.error = detection.error or None
+            observation.cost = detection.cost
+            observation.last_seen = now
+            self._observed.move_to_end(key)
+        pending = observation.pending
+        if len(pending) == PENDING_MAX:
+            observation.overflowed = True
+        pending.append((offset, covariance, detection.stamp))
+        observation.distances.append(distance)
+        while len(self._observed) > MAX_TRACKS:
+            stalest, _ = self._observed.popitem(last=False)
+            self._tracks.pop(stalest, None)
+
+    @property
+    def gated(self) -> Counter[tuple[str, str]]:
+        """Detections the gate rejected, per track (every track brought up to date first)."""
+        self._update_tracks()
+        return self._gated
+
+    @property
+    def gated_total(self) -> int:
+        """Detections the gate rejected in all (every track brought up to date first)."""
+        self._update_tracks()
+        return self._gated_total
+
+    @property
+    def gate_restarts(self) -> int:
+        """Tracks restarted after ``gate_reset_s`` of rejections (every track up to date first)."""
+        self._update_tracks()
+        return self._gate_restarts
+
+    @property
+    def tracks(self) -> dict[tuple[str, str], NeighbourTrack]:
+        """Every track's filter, up to date (each takes its pending detections now)."""
+        self._update_tracks()
+        return self._tracks
+
+    def _update_tracks(self) -> None:
+        """Let every track's filter take its pending detections."""
+        for key in list(self._observed):
+            self._track(key)
+
+    def _track(self, key: tuple[str, str]) -> NeighbourTrack | None:
+        """``key``'s filter after its pending detections, in order (None if not observed).
+
+        Each detection is fused as it would have been on arrival (the result does not depend on
+        when): a track read at least every :data:`PENDING_MAX` detections is exactly the one
+        that takes every detection as it comes; one read less often restarts from the kept ones.
+        """
+        observation = self._observed.get(key)
+        if observation is None:
+            return None
+        pending = observation.pending
+        if not pending:
+            return self._tracks.get(key)
+        if observation.overflowed:
+            observation.overflowed = False
+            self._tracks.pop(key, None)
+        # A near-singular innovation gives inf or NaN, which the bounds checks catch, not a
+        # warning (one error state for the lot: entering one costs a few us).
+        with np.errstate(all="ignore"):
+            track = self._tracks.get(key)
+            for offset, covariance, stamp in pending:
+                track = self._step(key, track, offset, covariance, stamp)
+        pending.clear()
+        return track
+
+    def _step(
+        self,
+        key: tuple[str, str],
+        track: NeighbourTrack | None,
+        offset: FloatArray,
+        covariance: FloatArray,
+        stamp: float,
+    ) -> NeighbourTrack:
+        """Fuse one detection into ``key``'s track, or start one (what the filter keeps)."""
+        if track is not None and abs(stamp - track.last_update) <= self.config.track_reset_gap_s:
             accepted = True
             try:  # (under the caller's error state: inf or NaN is checked below)
                 accepted = track.update(
                     offset,
                     covariance,
-                    detection.stamp,
+                    stamp,
                     gate=self._gate,
                     gate_horizon_s=self.config.gate_horizon_s,
                 )
@@ -764,32 +886,18 @@ class AgentCore:
             if track is not None and not self._sane(track.offset, track.covariance):
                 track = None
             if track is not None and not accepted:
-                self.gated[key] += 1
-                self.gated_total += 1
+                self._gated[key] += 1
+                self._gated_total += 1
                 since = track.rejected_since
-                if since is not None and detection.stamp - since >= self.config.gate_reset_s:
-                    self.gate_restarts += 1  # rejected for that long: the target really moved
+                if since is not None and stamp - since >= self.config.gate_reset_s:
+                    self._gate_restarts += 1  # rejected for that long: the target really moved
                     track = None
         else:
             track = None
         if track is None:
-            self.tracks[key] = NeighbourTrack(
-                offset, covariance, detection.stamp, accel_std=self.config.accel_std
-            )
-        observation = self._observed.get(key)
-        if observation is None:
-            self._observed[key] = _Observation(
-                detection.target_kind, detection.error or None, detection.cost, now
-            )
-        else:  # the same observation, seen again: updated in place, now the most recent
-            observation.target_kind = detection.target_kind
-            observation.error = detection.error or None
-            observation.cost = detection.cost
-            observation.last_seen = now
-            self._observed.move_to_end(key)
-        while len(self._observed) > MAX_TRACKS:
-            stalest, _ = self._observed.popitem(last=False)
-            self.tracks.pop(stalest, None)
+            track = NeighbourTrack(offset, covariance, stamp, accel_std=self.config.accel_std)
+            self._tracks[key] = track
+        return track
 
     def _corrected(self, detection: Detection, position: FloatArray) -> FloatArray:
         """``position`` without its sensor model's known range bias (unchanged without one).
@@ -812,21 +920,21 @@ class AgentCore:
 
     def _report_gating(self, now: float, out: list[Command]) -> None:
         """At most every ``gate_report_s``: what the gates rejected since the last report."""
-        new = self.gated_total - self._gated_reported
+        new = self._gated_total - self._gated_reported
         if new <= 0 or not _elapsed(now, self._gate_report_time, self.config.gate_report_s):
             return
         since = self._gate_report_time
         self._gate_report_time = now
-        self._gated_reported = self.gated_total
+        self._gated_reported = self._gated_total
         worst = ", ".join(
-            f"{target}/{config} x{n}" for (target, config), n in self.gated.most_common(3)
+            f"{target}/{config} x{n}" for (target, config), n in self._gated.most_common(3)
         )
         window = f" in the last {now - since:.0f} s" if math.isfinite(since) else ""
         out.append(
             LogLine(
                 "info",
-                f"gate: rejected {new} detection(s){window} ({self.gated_total} in all, most: "
-                f"{worst}; {self.gate_restarts} track restart(s))",
+                f"gate: rejected {new} detection(s){window} ({self._gated_total} in all, most: "
+                f"{worst}; {self._gate_restarts} track restart(s))",
             )
         )
 
@@ -903,7 +1011,7 @@ class AgentCore:
         timeout = self.sight_timeout_s()
         for key in [k for k, o in self._observed.items() if now - o.last_seen > timeout]:
             del self._observed[key]
-            self.tracks.pop(key, None)
+            self._tracks.pop(key, None)
 
     # -- edges ------------------------------------------------------------------------------
     def current_edges(self, out: list[Command] | None = None) -> list[EdgeReport]:
@@ -912,8 +1020,7 @@ class AgentCore:
         for (target, config), observation in sorted(
             self._observed.items(), key=lambda item: (natural_key(item[0][0]), item[0][1])
         ):
-            track = self.tracks[(target, config)]
-            distance = track.distance_m()
+            distance = observation.distance_m()
             model = self.config.sensors.get(config)
             error = observation.error
             if error is None:
@@ -1197,7 +1304,10 @@ class AgentCore:
         )
 
     def _estimate(self, now: float) -> EstimateResult:
-        """Our estimate under the current control graph (reads state, changes nothing)."""
+        """Our estimate under the current control graph.
+
+        It changes nothing but bringing the local anchor's track up to date.
+        """
         graph = self.graph
         if graph is None:
             return NoEstimate("no control graph yet")
@@ -1221,10 +1331,10 @@ class AgentCore:
         if link is None:
             return NoEstimate(f"no local anchor in epoch {graph.epoch}")
         key = (link.parent, link.config)
-        if key not in self.tracks:
+        if key not in self._observed:
             # Fall back to any configuration we see the parent with.
-            key = next((k for k in sorted(self.tracks) if k[0] == link.parent), key)
-        track = self.tracks.get(key)
+            key = next((k for k in sorted(self._observed) if k[0] == link.parent), key)
+        track = self._track(key)  # (its filter takes its pending detections now)
         observed = self._observed.get(key)
         if track is None or observed is None:
             return NoEstimate(f"local anchor {link.parent} not detected")

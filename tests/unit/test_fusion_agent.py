@@ -144,6 +144,10 @@ def test_a_view_angle_model_corrects_with_the_factor_its_detection_carries() -> 
 
 def test_gross_detections_are_gated_counted_and_reported_at_most_every_report_interval() -> None:
     agent = core(gate_probability=0.9999, gate_report_s=10.0)
+    # Robot 1 is our local anchor: the filter of its track runs at every detections message
+    # (the other tracks' when they are read), so the gate's report follows at once.
+    agent.handle(CoordinatorsChanged(frozenset({COORDINATOR}), 0.0))
+    agent.handle(ControlGraphReceived(graph(1, {"2": ("1", "cam")}, "1"), 0.0))
     rng = np.random.default_rng(3)
     out: list[Command] = []
     t = 0.0
