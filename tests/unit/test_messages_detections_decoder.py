@@ -38,20 +38,30 @@ def agree(payload: bytes) -> Detections | None:
 coordinates = st.floats(-1e6, 1e6) | st.integers(-1000, 1000) | st.sampled_from([-0.0, 1e6])
 
 
+# Strategies are built once, here: one built inside a composite is built and validated again
+# at every draw, which cost most of these tests' time (the examples drawn are the same).
+_COVARIANCE_KINDS = st.sampled_from(["random", "singular", "boundary", "asymmetric", "diagonal"])
+SEEDS = st.integers(0, 2**32 - 1)
+SCALES = st.sampled_from([1e-6, 1e-3, 1.0, 1e3])
+_SHIFTS = st.sampled_from([0.0, -0.4, -0.5, -0.6, -0.9, -1.0, -1.1, -2.0])
+_FACTORS = st.sampled_from([1e-7, 1e-6, 2e-6, 1e-3])
+_OFFSETS = st.sampled_from([0.0, 1e-12, 2e-12])
+
+
 @st.composite
 def covariance(draw: st.DrawFn, size: int) -> list[list[Any]]:
     """Positive semi-definite, singular, just not, or asymmetric within or past the tolerance."""
-    kind = draw(st.sampled_from(["random", "singular", "boundary", "asymmetric", "diagonal"]))
+    kind = draw(_COVARIANCE_KINDS)
     if kind == "diagonal":
         return [[draw(coordinates) if i == j else 0 for j in range(size)] for i in range(size)]
-    seed = draw(st.integers(0, 2**32 - 1))
+    seed = draw(SEEDS)
     rng = np.random.default_rng(seed)
-    scale = draw(st.sampled_from([1e-6, 1e-3, 1.0, 1e3]))
+    scale = draw(SCALES)
     a = rng.normal(size=(size, size)) * math.sqrt(scale)
     matrix = a @ a.T
     if kind in ("singular", "boundary"):
         values, vectors = np.linalg.eigh(matrix)
-        shift = draw(st.sampled_from([0.0, -0.4, -0.5, -0.6, -0.9, -1.0, -1.1, -2.0]))
+        shift = draw(_SHIFTS)
         values[0] = shift * COVARIANCE_PSD_RTOL * float(np.max(np.abs(matrix)))
         if kind == "singular":
             values[0] = 0.0
@@ -59,30 +69,45 @@ def covariance(draw: st.DrawFn, size: int) -> list[list[Any]]:
         matrix = 0.5 * (matrix + matrix.T)
     rows = matrix.tolist()
     if kind == "asymmetric" and size > 1:
-        factor = draw(st.sampled_from([1e-7, 1e-6, 2e-6, 1e-3]))
-        rows[1][0] = rows[0][1] * (1 + factor) + draw(st.sampled_from([0.0, 1e-12, 2e-12]))
+        factor = draw(_FACTORS)
+        rows[1][0] = rows[0][1] * (1 + factor) + draw(_OFFSETS)
     return rows
+
+
+SIZES = st.integers(1, 3)
+COVARIANCES = {size: covariance(size) for size in (1, 2, 3)}
+_MAPS = st.dictionaries(
+    st.sampled_from(["range", "bearing", "latency_ms", ""]), valid_distribution(), max_size=3
+)
+_MAPS_OR_NONE = _MAPS | st.none()
+_TARGETS = st.sampled_from(["7", "r-2", "a" * 64, "L1"])
+_CONFIGS = st.sampled_from(["kinect_rgbd", "", "c" * 64])
+STAMPS = st.floats(-1e11, 1e11) | st.integers(-(10**11), 10**11)
+_TARGET_KINDS = st.sampled_from(["robot", "landmark"])
+_ITEM_CHANGES = st.integers(0, 14)
+_POSITIONS = st.lists(anything | coordinates, max_size=4)
+_ENTRIES = anything | st.sampled_from([-1e-300, -1.0, 1e6, 1e6 * (1 + 1e-15)])
+_SPEC_FIELDS = st.sampled_from(["extra", "dist", "mean", "low", "value"])
+_BAD_TARGETS = st.sampled_from(["", "@x", "a/b", "é", "a" * 65]) | st.text(max_size=4)
+_BAD_CONFIGS = st.sampled_from(["é" * 32, "é" * 33, "a" * 65]) | st.text(max_size=4)
 
 
 @st.composite
 def detection_item(draw: st.DrawFn, *, mutate: bool = True) -> Any:
-    size = draw(st.integers(1, 3))
-    maps = st.dictionaries(
-        st.sampled_from(["range", "bearing", "latency_ms", ""]), valid_distribution(), max_size=3
-    )
+    size = draw(SIZES)
     item: dict[Any, Any] = {
-        "target": draw(st.sampled_from(["7", "r-2", "a" * 64, "L1"])),
-        "config": draw(st.sampled_from(["kinect_rgbd", "", "c" * 64])),
+        "target": draw(_TARGETS),
+        "config": draw(_CONFIGS),
         "position": [draw(coordinates) for _ in range(size)],
-        "covariance": draw(covariance(size)),
-        "stamp": draw(st.floats(-1e11, 1e11) | st.integers(-(10**11), 10**11)),
+        "covariance": draw(COVARIANCES[size]),
+        "stamp": draw(STAMPS),
     }
     for name in ("error", "cost"):
         if draw(st.booleans()):
-            item[name] = draw(maps | st.none())
+            item[name] = draw(_MAPS_OR_NONE)
     if draw(st.booleans()):
-        item["target_kind"] = draw(st.sampled_from(["robot", "landmark"]))
-    change = draw(st.integers(0, 14)) if mutate else 14  # 9 and above: no change
+        item["target_kind"] = draw(_TARGET_KINDS)
+    change = draw(_ITEM_CHANGES) if mutate else 14  # 9 and above: no change
     specs = [spec for name in ("error", "cost") for spec in (item.get(name) or {}).values()]
     if change == 0:
         return draw(anything)
@@ -91,49 +116,60 @@ def detection_item(draw: st.DrawFn, *, mutate: bool = True) -> Any:
     elif change == 2:
         del item[draw(st.sampled_from(sorted(item)))]
     elif change == 3:
-        item["position"] = draw(st.lists(anything | coordinates, max_size=4))
+        item["position"] = draw(_POSITIONS)
     elif change == 4:
-        item["covariance"] = draw(covariance(draw(st.integers(1, 3))))  # perhaps another size
+        item["covariance"] = draw(COVARIANCES[draw(SIZES)])  # perhaps another size
     elif change == 5:
         rows = item["covariance"]
         i, j = draw(st.integers(0, size - 1)), draw(st.integers(0, size - 1))
-        rows[i][j] = draw(anything | st.sampled_from([-1e-300, -1.0, 1e6, 1e6 * (1 + 1e-15)]))
+        rows[i][j] = draw(_ENTRIES)
     elif change == 6 and specs:
         spec = draw(st.sampled_from(specs))
-        spec[draw(st.sampled_from(["extra", "dist", "mean", "low", "value"]))] = draw(anything)
+        spec[draw(_SPEC_FIELDS)] = draw(anything)
     elif change == 7:
-        item["target"] = draw(
-            st.sampled_from(["", "@x", "a/b", "é", "a" * 65]) | st.text(max_size=4)
-        )
+        item["target"] = draw(_BAD_TARGETS)
     elif change == 8:
-        item["config"] = draw(st.sampled_from(["é" * 32, "é" * 33, "a" * 65]) | st.text(max_size=4))
+        item["config"] = draw(_BAD_CONFIGS)
     return item
+
+
+_ROBOTS = st.sampled_from(["1", "r-9", "b" * 64])
+_BODY_STAMPS = st.floats(-1e11, 1e11)
+_YAWS = st.floats(-1e6, 1e6) | st.integers(-10, 10)
+_DETECTIONS = {
+    mutate: st.lists(detection_item(mutate=mutate), max_size=4) for mutate in (True, False)
+}
+_YAW_STDS = st.sampled_from([0, 0.0, 0.01, MAX_ANGLE_STD_RAD])
+_ENVELOPE_CHANGES = st.integers(0, 8)
+_ENVELOPE_FIELDS = st.sampled_from(["v", "kind", "body"])
+_BODY_FIELDS = st.sampled_from(["robot", "stamp", "yaw_rad", "yaw_std_rad", "detections"])
+_BODY_VALUES = anything | st.sampled_from([MAX_ANGLE_STD_RAD * (1 + 1e-15), -0.0, 1e6 + 1])
+_BAD_ROBOTS = st.sampled_from(["", "@x", "a/b", "é"])
+_OTHER_KINDS = st.sampled_from(["edges", "pose"])
 
 
 @st.composite
 def detections_envelope(draw: st.DrawFn, *, mutate: bool = True) -> Any:
     body: dict[Any, Any] = {
-        "robot": draw(st.sampled_from(["1", "r-9", "b" * 64])),
-        "stamp": draw(st.floats(-1e11, 1e11)),
-        "yaw_rad": draw(st.floats(-1e6, 1e6) | st.integers(-10, 10)),
-        "detections": draw(st.lists(detection_item(mutate=mutate), max_size=4)),
+        "robot": draw(_ROBOTS),
+        "stamp": draw(_BODY_STAMPS),
+        "yaw_rad": draw(_YAWS),
+        "detections": draw(_DETECTIONS[mutate]),
     }
     if draw(st.booleans()):
-        body["yaw_std_rad"] = draw(st.sampled_from([0, 0.0, 0.01, MAX_ANGLE_STD_RAD]))
+        body["yaw_std_rad"] = draw(_YAW_STDS)
     envelope: dict[Any, Any] = {"v": 1, "kind": "detections", "body": body}
-    change = draw(st.integers(0, 8)) if mutate else 8  # 5 and above: no change
+    change = draw(_ENVELOPE_CHANGES) if mutate else 8  # 5 and above: no change
     if change == 0:
-        envelope[draw(st.sampled_from(["v", "kind", "body"]))] = draw(anything)
+        envelope[draw(_ENVELOPE_FIELDS)] = draw(anything)
     elif change == 1:
-        body[draw(st.sampled_from(["robot", "stamp", "yaw_rad", "yaw_std_rad", "detections"]))] = (
-            draw(anything | st.sampled_from([MAX_ANGLE_STD_RAD * (1 + 1e-15), -0.0, 1e6 + 1]))
-        )
+        body[draw(_BODY_FIELDS)] = draw(_BODY_VALUES)
     elif change == 2:
         del body[draw(st.sampled_from(sorted(body)))]
     elif change == 3:
-        body["robot"] = draw(st.sampled_from(["", "@x", "a/b", "é"]))
+        body["robot"] = draw(_BAD_ROBOTS)
     elif change == 4:
-        envelope["kind"] = draw(st.sampled_from(["edges", "pose"]))
+        envelope["kind"] = draw(_OTHER_KINDS)
     return envelope
 
 

@@ -71,65 +71,73 @@ def pack(envelope: Any) -> bytes:
         raise AssertionError from None
 
 
+# Built once (not at every draw, which cost most of the time; the examples are the same).
+_ITEMS = st.lists(
+    edge_item(mutate=False), max_size=4, unique_by=lambda i: (i["target"], i["config"])
+)
+_STAMPS = st.floats(-1e11, 1e11) | st.integers(-(10**11), 10**11)
+_SEQS = st.integers(0, MAX_SEQ)
+_CHANGES = st.integers(0, 16)
+_ENVELOPE_FIELDS = st.sampled_from(["v", "kind", "body", "extra"])
+_VERSIONS = st.sampled_from([True, 1.0, 2, 0, -1, "1", None])
+_BODY_FIELDS = st.sampled_from(["robot", "stamp", "seq", "edges", "term", "x"])
+_BODY_VALUES = anything | st.sampled_from([1e11, -1e11, 1e11 + 1, MAX_SEQ, MAX_SEQ + 1, -1])
+_HOSTILE_ITEMS = edge_item()
+_BAD_ROBOTS = st.sampled_from(["", "@x", "a/b", "a b", "é", "a\x00", "a" * 65, "ü" * 40])
+_BAD_ROBOTS |= st.text(max_size=6)
+_BAD_TARGETS = st.sampled_from(["", "@x", "a/b", "a*", "a\n", "é", "\u2028", "a" * 65])
+_BAD_TARGETS |= st.text(max_size=6)
+_BAD_CONFIGS = st.sampled_from(["é" * 32, "é" * 33, "a" * 64, "a" * 65])
+_BAD_EDGES = st.sampled_from([(), None, {}, "x", [None], [[]]])
+_OTHER_KINDS = st.sampled_from(["pose", "detections", b"edges", "Edges"])
+_SPEC_FIELDS = st.sampled_from(["extra", b"mean", "samples", "value", "low", "std"])
+
+
 @st.composite
 def edges_envelope(draw: st.DrawFn, *, mutate: bool = True) -> Any:
     """A valid edges envelope, and (``mutate``) most of the time one hostile change to it."""
     robot = draw(ROBOT_IDS)
-    items = draw(
-        st.lists(
-            edge_item(mutate=False), max_size=4, unique_by=lambda i: (i["target"], i["config"])
-        )
-    )
+    items = draw(_ITEMS)
     body: dict[Any, Any] = {
         "robot": robot,
-        "stamp": draw(st.floats(-1e11, 1e11) | st.integers(-(10**11), 10**11)),
-        "seq": draw(st.integers(0, MAX_SEQ)),
+        "stamp": draw(_STAMPS),
+        "seq": draw(_SEQS),
         "edges": items,
     }
     if draw(st.booleans()):
-        body["term"] = draw(st.integers(0, MAX_SEQ))
+        body["term"] = draw(_SEQS)
     envelope: dict[Any, Any] = {"v": 1, "kind": "edges", "body": body}
-    change = draw(st.integers(0, 16)) if mutate else 16  # 14 and above: no change
+    change = draw(_CHANGES) if mutate else 16  # 14 and above: no change
     specs = [
         spec for item in items for name in ("error", "cost") for spec in item.get(name, {}).values()
     ]
     if change == 0:
-        envelope[draw(st.sampled_from(["v", "kind", "body", "extra"]))] = draw(anything)
+        envelope[draw(_ENVELOPE_FIELDS)] = draw(anything)
     elif change == 1:
-        envelope["v"] = draw(st.sampled_from([True, 1.0, 2, 0, -1, "1", None]))
+        envelope["v"] = draw(_VERSIONS)
     elif change == 2:
-        body[draw(st.sampled_from(["robot", "stamp", "seq", "edges", "term", "x"]))] = draw(
-            anything | st.sampled_from([1e11, -1e11, 1e11 + 1, MAX_SEQ, MAX_SEQ + 1, -1])
-        )
+        body[draw(_BODY_FIELDS)] = draw(_BODY_VALUES)
     elif change == 3:
         del body[draw(st.sampled_from(sorted(body)))]
     elif change == 4 and items:
-        items[draw(st.integers(0, len(items) - 1))] = draw(edge_item())  # hostile half the time
+        items[draw(st.integers(0, len(items) - 1))] = draw(_HOSTILE_ITEMS)  # hostile half the time
     elif change == 5 and items:
         items[0] = {**items[0], "target": robot}  # an edge to itself
     elif change == 6 and items:
         items.append(dict(items[0]))  # a duplicate pair
     elif change == 7:
-        body["robot"] = draw(
-            st.sampled_from(["", "@x", "a/b", "a b", "é", "a\x00", "a" * 65, "ü" * 40])
-            | st.text(max_size=6)
-        )
+        body["robot"] = draw(_BAD_ROBOTS)
     elif change == 8 and items:
-        items[0]["target"] = draw(
-            st.sampled_from(["", "@x", "a/b", "a*", "a\n", "é", "\u2028", "a" * 65])
-            | st.text(max_size=6)
-        )
+        items[0]["target"] = draw(_BAD_TARGETS)
     elif change == 9 and items:
-        items[0]["config"] = draw(st.sampled_from(["é" * 32, "é" * 33, "a" * 64, "a" * 65]))
+        items[0]["config"] = draw(_BAD_CONFIGS)
     elif change == 10:
-        body["edges"] = draw(st.sampled_from([(), None, {}, "x", [None], [[]]]))
+        body["edges"] = draw(_BAD_EDGES)
     elif change == 11:
-        envelope["kind"] = draw(st.sampled_from(["pose", "detections", b"edges", "Edges"]))
+        envelope["kind"] = draw(_OTHER_KINDS)
     elif change == 12 and specs:  # a field more, or one of another kind's
         spec = draw(st.sampled_from(specs))
-        spec[draw(st.sampled_from(["extra", b"mean", "samples", "value", "low", "std"]))] = draw(
-            anything
-        )
+        spec[draw(_SPEC_FIELDS)] = draw(anything)
     elif change == 13 and specs:  # a field changed or gone
         spec = draw(st.sampled_from(specs))
         key = draw(st.sampled_from(sorted(spec)))

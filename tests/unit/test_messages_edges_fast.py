@@ -74,9 +74,14 @@ good_names = st.sampled_from(["range", "bearing", "latency_ms", "power_a", "", "
 anything = st.one_of(st.sampled_from(HOSTILE), numbers, names)
 
 
+# Strategies are built once, here: a strategy made inside a composite is built and validated
+# again at every draw, most of these tests' time (the examples drawn are the same).
+_KINDS = st.sampled_from(["normal", "uniform", "constant"])
+
+
 @st.composite
 def valid_distribution(draw: st.DrawFn) -> dict[str, Any]:
-    kind = draw(st.sampled_from(["normal", "uniform", "constant"]))
+    kind = draw(_KINDS)
     if kind == "normal":
         return {"dist": "normal", "mean": draw(plain), "std": abs(draw(plain))}
     if kind == "uniform":
@@ -85,22 +90,35 @@ def valid_distribution(draw: st.DrawFn) -> dict[str, Any]:
     return {"dist": "constant", "value": draw(plain)}
 
 
+_COST_MAPS = st.dictionaries(good_names, valid_distribution(), max_size=3)
+_ERROR_MAPS = st.dictionaries(good_names, valid_distribution(), min_size=1, max_size=3)
+_TARGETS = st.sampled_from(["7", "r-2", "a" * 64])
+_DISTANCES = st.floats(0.0, 10.0) | st.integers(0, 10)
+_TARGET_KINDS = st.sampled_from(["robot", "landmark"])
+_CHANGES = st.integers(0, 21)
+_BAD_DISTANCES = anything | st.sampled_from([MAX_DISTANCE_M, MAX_DISTANCE_M * 1.01, -0.0, -1e-300])
+_BAD_TARGET_KINDS = st.sampled_from(["x", b"robot", 1, None, True])
+_EXTRA_FIELDS = st.sampled_from(["extra", b"mean", "samples"])
+_ANY_DISTRIBUTION = valid_distribution() | anything
+_ERROR_OR_COST = st.sampled_from(["error", "cost"])
+_SAMPLES = st.lists(plain | numbers, max_size=3)
+
+
 @st.composite
 def edge_item(draw: st.DrawFn, *, mutate: bool = True) -> Any:
     """A valid item, and (``mutate``) half the time one hostile change to it."""
-    maps = st.dictionaries(good_names, valid_distribution(), max_size=3)
     item: dict[Any, Any] = {
-        "target": draw(st.sampled_from(["7", "r-2", "a" * 64])),
+        "target": draw(_TARGETS),
         "config": draw(good_names),
-        "error": draw(st.dictionaries(good_names, valid_distribution(), min_size=1, max_size=3)),
+        "error": draw(_ERROR_MAPS),
     }
     if draw(st.booleans()):
-        item["cost"] = draw(maps)
+        item["cost"] = draw(_COST_MAPS)
     if draw(st.booleans()):
-        item["distance_m"] = draw(st.floats(0.0, 10.0) | st.integers(0, 10))
+        item["distance_m"] = draw(_DISTANCES)
     if draw(st.booleans()):
-        item["target_kind"] = draw(st.sampled_from(["robot", "landmark"]))
-    change = draw(st.integers(0, 21)) if mutate else 21  # 11 and above: no change
+        item["target_kind"] = draw(_TARGET_KINDS)
+    change = draw(_CHANGES) if mutate else 21  # 11 and above: no change
     specs = [spec for name in ("error", "cost") for spec in item.get(name, {}).values()]
     if change == 0:
         return draw(anything)
@@ -109,26 +127,22 @@ def edge_item(draw: st.DrawFn, *, mutate: bool = True) -> Any:
     elif change == 2:
         del item[draw(st.sampled_from(sorted(item)))]
     elif change == 3:
-        item["distance_m"] = draw(
-            anything | st.sampled_from([MAX_DISTANCE_M, MAX_DISTANCE_M * 1.01, -0.0, -1e-300])
-        )
+        item["distance_m"] = draw(_BAD_DISTANCES)
     elif change == 4:
-        item["target_kind"] = draw(st.sampled_from(["x", b"robot", 1, None, True]))
+        item["target_kind"] = draw(_BAD_TARGET_KINDS)
     elif change in (5, 6) and specs:
         spec = draw(st.sampled_from(specs))
         spec[draw(st.sampled_from(sorted(spec)))] = draw(anything)
     elif change == 7 and specs:
         spec = draw(st.sampled_from(specs))
-        spec[draw(st.sampled_from(["extra", b"mean", "samples"]))] = draw(anything)
+        spec[draw(_EXTRA_FIELDS)] = draw(anything)
     elif change == 8 and specs:
         spec = draw(st.sampled_from(specs))
         del spec[draw(st.sampled_from(sorted(spec)))]
     elif change == 9:
-        item["error"][draw(names)] = draw(valid_distribution() | anything)
+        item["error"][draw(names)] = draw(_ANY_DISTRIBUTION)
     elif change == 10:
-        item[draw(st.sampled_from(["error", "cost"]))] = {
-            "e": {"dist": "empirical", "samples": draw(st.lists(plain | numbers, max_size=3))}
-        }
+        item[draw(_ERROR_OR_COST)] = {"e": {"dist": "empirical", "samples": draw(_SAMPLES)}}
     return item
 
 

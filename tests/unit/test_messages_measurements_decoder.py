@@ -21,7 +21,15 @@ from hypothesis import strategies as st
 
 from protocol.messages import MAX_SEQ, MeasurementReport, Measurements, decode, encode
 from tests.unit import test_messages_edges_decoder as edges_decoder
-from tests.unit.test_messages_detections_decoder import coordinates, covariance
+from tests.unit.test_messages_detections_decoder import (
+    COVARIANCES,
+    SCALES,
+    SEEDS,
+    SIZES,
+    STAMPS,
+    coordinates,
+    covariance,
+)
 from tests.unit.test_messages_edges_decoder import _map as raw_map
 from tests.unit.test_messages_edges_decoder import pack
 from tests.unit.test_messages_edges_fast import anything
@@ -37,14 +45,18 @@ def agree(payload: bytes) -> Measurements | None:
     return fast
 
 
+# Strategies are built once, here: one built inside a composite is built and validated again
+# at every draw, which cost most of these tests' time (the examples drawn are the same).
+_VARIANCES = st.floats(0.0, 1e6) | st.integers(0, 1000)
+
+
 @st.composite
 def valid_covariance(draw: st.DrawFn, size: int) -> list[list[Any]]:
     """Positive semi-definite, well inside the limit (or singular, within rounding)."""
     if draw(st.booleans()):
-        values = st.floats(0.0, 1e6) | st.integers(0, 1000)
-        return [[draw(values) if i == j else 0 for j in range(size)] for i in range(size)]
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    scale = draw(st.sampled_from([1e-6, 1e-3, 1.0, 1e3]))
+        return [[draw(_VARIANCES) if i == j else 0 for j in range(size)] for i in range(size)]
+    rng = np.random.default_rng(draw(SEEDS))
+    scale = draw(SCALES)
     a = rng.normal(size=(size, size)) * math.sqrt(scale)
     if draw(st.booleans()) and size > 1:
         a[:, 0] = a[:, 1]  # singular
@@ -53,47 +65,58 @@ def valid_covariance(draw: st.DrawFn, size: int) -> list[list[Any]]:
     return rows
 
 
+_VALID_COVARIANCES = {size: valid_covariance(size) for size in (1, 2, 3)}
+_PAIRS = st.lists(st.tuples(st.sampled_from(TARGETS), st.sampled_from(CONFIGS)), unique=True)
+_ROBOTS = st.sampled_from(["1", "r-9", "b" * 64])
+_SEQS = st.integers(0, MAX_SEQ)
+_CHANGES = st.integers(0, 18)
+_ENVELOPE_FIELDS = st.sampled_from(["v", "kind", "body", "extra"])
+_TAG_FIELDS = st.sampled_from(["v", "kind"])
+_TAGS = st.sampled_from([True, 1.0, 2, "1", "edges", "detections", "pose"])
+_BODY_FIELDS = st.sampled_from(["robot", "stamp", "seq", "measurements", "term"])
+_BODY_VALUES = anything | st.sampled_from([1e11, -1e11, 1e11 + 1, MAX_SEQ, MAX_SEQ + 1, -1, 1.0])
+_BAD_ROBOTS = st.sampled_from(["", "@x", "a/b", "é", "a\x00", "a" * 65, "7"]) | st.text(max_size=4)
+_REPORT_FIELDS = st.sampled_from(["target", "config", "offset", "covariance", "x"])
+_BAD_TARGETS = st.sampled_from(["", "@x", "a/b", "a*", "é", "\u2028", "a" * 65])
+_BAD_TARGETS |= st.text(max_size=4)
+_BAD_CONFIGS = st.sampled_from(["é" * 32, "é" * 33, "a" * 65]) | st.text(max_size=4)
+_ENTRIES = anything | st.sampled_from([-1e-300, -1.0, 1e6, 1e6 * (1 + 1e-15)])
+_OFFSETS = st.lists(anything | coordinates | st.just(1e6 * (1 + 1e-15)), max_size=4)
+
+
 @st.composite
 def measurements_envelope(draw: st.DrawFn, *, mutate: bool = True) -> Any:
     """A valid measurements envelope, and (``mutate``) most of the time one hostile change."""
-    size = draw(st.integers(1, 3))
-    pairs = draw(
-        st.lists(st.tuples(st.sampled_from(TARGETS), st.sampled_from(CONFIGS)), unique=True)
-    )
+    size = draw(SIZES)
+    pairs = draw(_PAIRS)
     reports: list[dict[Any, Any]] = [
         {
             "target": target,
             "config": config,
             "offset": [draw(coordinates) for _ in range(size)],
-            "covariance": draw(valid_covariance(size)),
+            "covariance": draw(_VALID_COVARIANCES[size]),
         }
         for target, config in pairs[:9]
     ]
-    robot = draw(st.sampled_from(["1", "r-9", "b" * 64]))
+    robot = draw(_ROBOTS)
     body: dict[Any, Any] = {
         "robot": robot,
-        "stamp": draw(st.floats(-1e11, 1e11) | st.integers(-(10**11), 10**11)),
-        "seq": draw(st.integers(0, MAX_SEQ)),
+        "stamp": draw(STAMPS),
+        "seq": draw(_SEQS),
         "measurements": reports,
     }
     envelope: dict[Any, Any] = {"v": 1, "kind": "measurements", "body": body}
-    change = draw(st.integers(0, 18)) if mutate else 18  # 15 and above: no change
+    change = draw(_CHANGES) if mutate else 18  # 15 and above: no change
     if change == 0:
-        envelope[draw(st.sampled_from(["v", "kind", "body", "extra"]))] = draw(anything)
+        envelope[draw(_ENVELOPE_FIELDS)] = draw(anything)
     elif change == 1:
-        envelope[draw(st.sampled_from(["v", "kind"]))] = draw(
-            st.sampled_from([True, 1.0, 2, "1", "edges", "detections", "pose"])
-        )
+        envelope[draw(_TAG_FIELDS)] = draw(_TAGS)
     elif change == 2:
-        body[draw(st.sampled_from(["robot", "stamp", "seq", "measurements", "term"]))] = draw(
-            anything | st.sampled_from([1e11, -1e11, 1e11 + 1, MAX_SEQ, MAX_SEQ + 1, -1, 1.0])
-        )
+        body[draw(_BODY_FIELDS)] = draw(_BODY_VALUES)
     elif change == 3:
         del body[draw(st.sampled_from(sorted(body)))]
     elif change == 4:
-        body["robot"] = draw(
-            st.sampled_from(["", "@x", "a/b", "é", "a\x00", "a" * 65, "7"]) | st.text(max_size=4)
-        )
+        body["robot"] = draw(_BAD_ROBOTS)
     elif change == 5 and reports:
         reports[0]["target"] = robot  # a robot measuring itself
     elif change == 6 and reports:
@@ -104,32 +127,24 @@ def measurements_envelope(draw: st.DrawFn, *, mutate: bool = True) -> Any:
         reports.append({"target": "z", "config": "z", "offset": [0.5] * other, "covariance": cov})
     elif change == 8 and reports:
         report = draw(st.sampled_from(reports))
-        report[draw(st.sampled_from(["target", "config", "offset", "covariance", "x"]))] = draw(
-            anything
-        )
+        report[draw(_REPORT_FIELDS)] = draw(anything)
     elif change == 9 and reports:
         report = draw(st.sampled_from(reports))
         del report[draw(st.sampled_from(sorted(report)))]
     elif change == 10 and reports:
-        draw(st.sampled_from(reports))["target"] = draw(
-            st.sampled_from(["", "@x", "a/b", "a*", "é", "\u2028", "a" * 65]) | st.text(max_size=4)
-        )
+        draw(st.sampled_from(reports))["target"] = draw(_BAD_TARGETS)
     elif change == 11 and reports:
-        draw(st.sampled_from(reports))["config"] = draw(
-            st.sampled_from(["é" * 32, "é" * 33, "a" * 65]) | st.text(max_size=4)
-        )
+        draw(st.sampled_from(reports))["config"] = draw(_BAD_CONFIGS)
     elif change == 12 and reports:
         # Any covariance, of any size: not semi-definite, at the limits, asymmetric.
-        draw(st.sampled_from(reports))["covariance"] = draw(covariance(draw(st.integers(1, 3))))
+        draw(st.sampled_from(reports))["covariance"] = draw(COVARIANCES[draw(SIZES)])
     elif change == 13 and reports:
         rows = draw(st.sampled_from(reports))["covariance"]
         i, j = draw(st.integers(0, size - 1)), draw(st.integers(0, size - 1))
-        rows[i][j] = draw(anything | st.sampled_from([-1e-300, -1.0, 1e6, 1e6 * (1 + 1e-15)]))
+        rows[i][j] = draw(_ENTRIES)
     elif change == 14 and reports:
         report = draw(st.sampled_from(reports))
-        report["offset"] = draw(
-            st.lists(anything | coordinates | st.just(1e6 * (1 + 1e-15)), max_size=4)
-        )
+        report["offset"] = draw(_OFFSETS)
     return envelope
 
 
