@@ -967,6 +967,10 @@ class Pose(Message):
     estimator: PoseEstimator = "tree"
     kind: ClassVar[str] = "pose"
 
+    def __post_init__(self) -> None:
+        if not _plain_pose(self):  # (what an agent builds, checked in one pass)
+            super().__post_init__()  # anything else: the checked path, with its verdict
+
     @property
     def version(self) -> tuple[int, int]:
         """``(term, epoch)`` of the control graph this pose was computed in."""
@@ -1327,10 +1331,127 @@ def _decode_measurements(payload: bytes) -> Measurements | None:
     )
 
 
+# -- a pose in one pass (msgspec), and a pose built here checked without a second pass --------
+#
+# Every agent decodes its local anchor's pose and builds its own at its detection rate. The
+# schema below is checked by msgspec while it decodes; ids, the state's needs and the covariance
+# after it (``_plain_covariances``). A pose built in code is checked the same way on its plain
+# fields (``_plain_pose``) and otherwise by the checked path, which gives the verdict and text.
+# ``tests/unit/test_messages_pose_paths.py`` checks both paths agree.
+
+
+class _WirePose(msgspec.Struct, forbid_unknown_fields=True):
+    robot: _WireId
+    epoch: Annotated[int, msgspec.Meta(ge=0, le=MAX_EPOCH)]
+    hops: Annotated[int, msgspec.Meta(ge=0, le=MAX_HOPS)]
+    state: Literal["aligned", "waiting", "stale"]
+    stamp: _WireStamp
+    frame: _WireId | None = None
+    parent: _WireId | None = None
+    position: _WirePosition | None = None
+    covariance: _WireCovariance | None = None
+    term: Annotated[int, msgspec.Meta(ge=0, le=MAX_TERM)] = 0
+    estimator: Literal["tree", "fused"] = "tree"
+
+
+class _WirePoseEnvelope(msgspec.Struct, forbid_unknown_fields=True):
+    v: Literal[1]  # VERSION: the integer (msgspec takes no bool or float for it)
+    kind: Literal["pose"]
+    body: _WirePose
+
+
+_POSE_DECODER = msgspec.msgpack.Decoder(_WirePoseEnvelope)
+
+
+def _pose_fields_ok(
+    ids: list[str],
+    state: str,
+    frame: str | None,
+    position: Vector | None,
+    covariance: Matrix | None,
+) -> bool:
+    """What the schema leaves of a pose's checks: ids, what its state needs, its covariance."""
+    if covariance is not None and position is None:
+        return False
+    if state != "waiting" and (frame is None or position is None or covariance is None):
+        return False
+    if not _valid_ascii_ids(ids):
+        return False
+    return covariance is None or _plain_covariances(((position or (), covariance),))
+
+
+def _decode_pose(payload: bytes) -> Pose | None:
+    """The pose in ``payload`` if the one-pass decoder accepts it, else ``None``."""
+    try:
+        body = _POSE_DECODER.decode(payload).body
+    except Exception:  # a validation error, malformed msgpack, too deep: the checked path says
+        return None
+    ids = [body.robot, *(x for x in (body.frame, body.parent) if x is not None)]
+    if not _pose_fields_ok(ids, body.state, body.frame, body.position, body.covariance):
+        return None
+    return _construct(
+        Pose,
+        robot=body.robot,
+        frame=body.frame,
+        epoch=body.epoch,
+        parent=body.parent,
+        position=body.position,
+        covariance=body.covariance,
+        hops=body.hops,
+        state=body.state,
+        stamp=body.stamp,
+        term=body.term,
+        estimator=body.estimator,
+    )
+
+
+def _plain_floats(values: Any, bound: float) -> bool:
+    """Whether ``values`` is a tuple of 1 to 3 floats (not ints, not NaN) within ``bound``."""
+    return (
+        type(values) is tuple
+        and 1 <= len(values) <= 3
+        and all(type(x) is float and -bound <= x <= bound for x in values)
+    )
+
+
+def _plain_counter(value: Any, high: int) -> bool:
+    return type(value) is int and 0 <= value <= high
+
+
+def _one_of(value: Any, choices: tuple[str, ...]) -> bool:
+    return type(value) is str and value in choices
+
+
+def _plain_pose(pose: Pose) -> bool:
+    """Whether ``pose``'s fields are plain values the checked path surely accepts (else unsure)."""
+    ids = [pose.robot, *(x for x in (pose.frame, pose.parent) if x is not None)]
+    position, covariance = pose.position, pose.covariance
+    return (
+        all(type(x) is str and len(x) <= MAX_ID_BYTES for x in ids)
+        and _one_of(pose.state, POSE_STATES)
+        and _one_of(pose.estimator, POSE_ESTIMATORS)
+        and _plain_counter(pose.epoch, MAX_EPOCH)
+        and _plain_counter(pose.hops, MAX_HOPS)
+        and _plain_counter(pose.term, MAX_TERM)
+        and type(pose.stamp) is float
+        and -MAX_ABS_STAMP_S <= pose.stamp <= MAX_ABS_STAMP_S
+        and (position is None or _plain_floats(position, MAX_ABS_COORDINATE_M))
+        and (
+            covariance is None
+            or (
+                type(covariance) is tuple
+                and all(_plain_floats(row, MAX_ABS_COVARIANCE_M2) for row in covariance)
+            )
+        )
+        and _pose_fields_ok(ids, pose.state, pose.frame, position, covariance)
+    )
+
+
 _ONE_PASS: dict[str, Callable[[bytes], Message | None]] = {
     "edges": _decode_edges,
     "detections": _decode_detections,
     "measurements": _decode_measurements,
+    "pose": _decode_pose,
 }
 """The kinds decoded in one pass first (the checked path decides whatever they decline)."""
 
