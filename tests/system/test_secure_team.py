@@ -16,6 +16,7 @@ import asyncio
 import dataclasses
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -41,6 +42,7 @@ ROBOTS = ("1", "2", "3", "4", "5", "6")
 ALIGN_S = 180.0  # generous: six agents start on a shared 2-core machine
 ATTACK_S = 6.0  # each attack runs this long (at 50 Hz), then the team is checked
 MOVED_M = 1.0  # the forged offset is 14 m; real estimates move by centimetres
+SETTLED_S = 3.0  # no new graph for this long: the forming team's first graphs are behind us
 
 
 def aligned(view: TeamView) -> bool:
@@ -49,6 +51,7 @@ def aligned(view: TeamView) -> bool:
         graph is not None
         and graph.anchor == "3"
         and len(graph.members) == len(ROBOTS)
+        and len(graph.frames) == 1  # a forming team passes through anchor 3 in several frames
         and all(
             (pose := view.poses.get(robot)) is not None
             and pose.state == "aligned"
@@ -86,6 +89,20 @@ class SecureRun:
                     f"up exited\n{self.log_path.read_text(errors='replace')[-3000:]}"
                 )
             await asyncio.sleep(0.02)
+
+    async def settled(self) -> None:
+        """Aligned on anchor 3, and no new graph for :data:`SETTLED_S`."""
+        await self.wait(aligned, ALIGN_S, "the secure team aligned (anchor 3)")
+        deadline = time.monotonic() + ALIGN_S
+        while True:
+            graph, since = self.view.graph, time.monotonic()
+            while self.view.graph is graph and time.monotonic() - since < SETTLED_S:
+                await asyncio.sleep(0.05)
+            if self.view.graph is graph:
+                break
+            if time.monotonic() > deadline:
+                raise AssertionError(f"the team never settled\n{self.view.table()}")
+        await self.wait(aligned, 30.0, "the settled team aligned (anchor 3)")
 
 
 @pytest_asyncio.fixture
@@ -241,7 +258,7 @@ async def test_a_stolen_robot_certificate_speaks_only_for_its_own_robot(
     secure_team: SecureRun,
 ) -> None:
     run = secure_team
-    await run.wait(aligned, ALIGN_S, "the secure team aligned (anchor 3)")
+    await run.settled()
     await run.wait(lambda v: all(r in v.edges for r in ROBOTS), 30.0, "every robot's edges")
     thief = await open_transport(
         ZenohOptions(
@@ -281,8 +298,20 @@ async def test_a_stolen_robot_certificate_speaks_only_for_its_own_robot(
         await thief.close()
 
 
-def stock_graph(directory: Path, endpoint: str, team: str, timeout_s: float) -> object:
-    """The current graph as a stock Zenoh + msgpack client reads it with the observer's files."""
+def stock_natural_key(identifier: str) -> list[tuple[int, int | str]]:
+    """Natural order (``2 < 10``), as a stock client writes it: digit runs compare as numbers."""
+    runs = re.split(r"(\d+)", identifier)
+    return [(0, int(r)) if k % 2 else (1, r) for k, r in enumerate(runs) if r]
+
+
+def stock_graph(directory: Path, endpoint: str, team: str, timeout_s: float) -> dict[str, object]:
+    """The current graph as a stock Zenoh + msgpack client reads it with the observer's files.
+
+    The recipe of docs/security.md: subscribe to ``control_graph/**`` (and ``get`` it for a
+    late start), and take what comes on the key of the elected coordinator, the lowest id in
+    natural order among the liveliness tokens ``alive/coordinator/*``. Returns the envelope
+    from the subscription and from the ``get``.
+    """
     import json
 
     import msgpack
@@ -300,14 +329,30 @@ def stock_graph(directory: Path, endpoint: str, team: str, timeout_s: float) -> 
         config.insert_json5(f"transport/link/tls/{name}", json.dumps(str(directory / path)))
     config.insert_json5("connect/endpoints", json.dumps([endpoint]))
     config.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0"]))
+    prefix = f"ctrlgraph/{team}"
+    heard: dict[str, bytes] = {}
+    found: dict[str, object] = {}
     deadline = time.monotonic() + timeout_s
     with zenoh.open(config) as session:
-        while time.monotonic() < deadline:
-            for reply in session.get(f"ctrlgraph/{team}/control_graph/*", timeout=2.0):
-                if reply.ok is not None:
-                    return msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
+        session.declare_subscriber(
+            f"{prefix}/control_graph/**",
+            lambda sample: heard.__setitem__(str(sample.key_expr), sample.payload.to_bytes()),
+        )
+        while time.monotonic() < deadline and len(found) < 2:
+            tokens = [
+                str(reply.ok.key_expr).rsplit("/", 1)[-1]
+                for reply in session.liveliness().get(f"{prefix}/alive/coordinator/*", timeout=2.0)
+                if reply.ok is not None
+            ]
+            if tokens:
+                elected = f"{prefix}/control_graph/{min(tokens, key=stock_natural_key)}"
+                if elected in heard:
+                    found["subscribed"] = msgpack.unpackb(heard[elected], raw=False)
+                for reply in session.get(f"{prefix}/control_graph/*", timeout=2.0):
+                    if reply.ok is not None and str(reply.ok.key_expr) == elected:
+                        found["queried"] = msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
             time.sleep(0.1)
-    return None
+    return found
 
 
 @pytest.mark.slow
@@ -315,13 +360,9 @@ async def test_a_stolen_robot_certificate_cannot_announce_for_the_coordinator(
     secure_team: SecureRun,
 ) -> None:
     run = secure_team
-    await run.wait(aligned, ALIGN_S, "the secure team aligned (anchor 3)")
+    await run.settled()
     elected = run.view.coordinator
     assert elected == "1"
-    # a stock Zenoh + msgpack client with an observer's certificate reads the current graph
-    envelope = await asyncio.to_thread(stock_graph, run.directory, run.endpoint, run.team, 30.0)
-    assert isinstance(envelope, dict) and envelope["kind"] == "control_graph", envelope
-    assert envelope["body"]["coordinator"] == "1" and envelope["body"]["anchor"] == "3"
     thief = await open_transport(
         ZenohOptions(
             listen=("tls/127.0.0.1:0",),
@@ -331,16 +372,91 @@ async def test_a_stolen_robot_certificate_cannot_announce_for_the_coordinator(
     )
     try:
         graph = forged_graph(run.view, "6")  # names coordinator 1, anchor 6, a higher epoch
+        as_itself = forged_graph(run.view, "6", coordinator="2")  # the thief's own voice
         team = run.team
         base = f"{keys.PREFIX}/{team}/control_graph"
         # the elected one's key (the rules forbid it), the thief's own (followers take a graph
         # only from the key of the coordinator it names), the protocol's older shared key
         targets = [f"{base}/{elected}", f"{base}/2", base]
+        # and it answers queries on its own key, as coordinator 2
+        thief.declare_queryable(f"{base}/2", lambda: as_itself)
 
         def send() -> None:
             for key in targets:
                 thief.publish(key, graph)
+            thief.publish(f"{base}/2", as_itself)
 
         await attack(run, thief, "a control graph in the coordinator's name", send)
+        # a stock Zenoh + msgpack client with an observer's certificate reads the current
+        # graph by the documented recipe, while the thief still speaks as coordinator 2
+        stock = asyncio.create_task(
+            asyncio.to_thread(stock_graph, run.directory, run.endpoint, run.team, 30.0)
+        )
+        while not stock.done():
+            send()
+            await asyncio.sleep(0.05)
+        found = await stock
+        assert set(found) == {"subscribed", "queried"}, found
+        for envelope in found.values():
+            assert isinstance(envelope, dict) and envelope["kind"] == "control_graph"
+            body = envelope["body"]
+            assert body["coordinator"] == "1" and body["anchor"] == "3", body
+    finally:
+        await thief.close()
+
+
+FREEZE = (
+    "a gap outside the security files: the elected coordinator learns a live candidate's term "
+    "without bound (coordinator/core.py _on_graph), so one announcement at MAX_TERM exhausts "
+    "the term space ('term space exhausted ... keeping the current control graph') and the "
+    "team never gets another graph (docs/security.md, 'Open: a candidate's own announcement "
+    "can freeze the elected coordinator'; with the term bound of robots' edges applied to "
+    "announcements too, this passes)"
+)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "term", [pytest.param("top", marks=pytest.mark.xfail(strict=True, reason=FREEZE)), "none"]
+)
+async def test_a_stolen_candidate_certificate_cannot_freeze_the_elected_coordinator(
+    secure_team: SecureRun, term: str
+) -> None:
+    """Robot 2 is a live coordinator candidate, so what it announces as itself teaches the elected
+    coordinator its fence. One announcement at the top of the term range must not leave the
+    elected coordinator unable to announce again: a robot that leaves afterwards is still taken
+    out of the graph ("none": the same departure without the announcement, the control)."""
+    from protocol.messages import MAX_TERM
+    from tests.system.conftest import agent_pid
+
+    run = secure_team
+    await run.settled()
+    assert run.view.coordinator == "1"
+    thief = await open_transport(
+        ZenohOptions(
+            listen=("tls/127.0.0.1:0",),
+            connect=(run.endpoint,),
+            config_file=str(run.directory / "2.json5"),
+        )
+    )
+    try:
+        if term == "top":
+            graph = run.view.graph
+            assert graph is not None
+            forged = dataclasses.replace(
+                graph, coordinator="2", term=MAX_TERM, epoch=graph.epoch + 1, stamp=time.time()
+            )
+            key = keys.control_graph_key(run.team, "2")  # its own key: the rules let it through
+            for _ in range(10):
+                thief.publish(key, messages.encode(forged))
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(2.0)
+        os.kill(agent_pid(run.team, "6"), signal.SIGKILL)
+        await run.wait(
+            lambda v: v.graph is not None and "6" not in v.graph.members,
+            30.0,
+            "a graph without robot 6 after its agent was killed",
+        )
+        assert run.view.coordinator == "1"
     finally:
         await thief.close()
