@@ -389,3 +389,28 @@ def test_careless_up_secure_is_one_line(
     err = capsys.readouterr().err
     assert status == 2
     assert message in err and err.count("\n") == 1 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "options"),
+    [
+        (["agent", "--team", "t", "--id", "1"], True),
+        (["coordinator", "--team", "t", "--id", "0"], True),
+        (["watch", "--team", "t"], True),
+        (["ros2", "--team", "t"], True),
+        (["up", str(EXAMPLES / "line3.json")], False),
+        (["sim", "line3"], False),
+    ],
+)
+@pytest.mark.parametrize("flag", ["-c", "--config"])
+def test_every_command_takes_a_config_file(argv: list[str], options: bool, flag: str) -> None:
+    from ctrlgraph.cli import build_parser
+    from ctrlgraph.runtime.options import zenoh_options
+
+    endpoints = ["-e", "tls/10.0.0.1:7447"] if options else []  # (up and sim make their own)
+    args = build_parser(argv[0]).parse_args([*argv, flag, "p.json5", *endpoints])
+    assert args.config == "p.json5"
+    if options:  # the endpoint flags go into the file's options, tls/ included
+        zenoh = zenoh_options(args)
+        assert zenoh.config_file == "p.json5" and zenoh.connect == ("tls/10.0.0.1:7447",)
+        assert zenoh.multicast_scouting is None  # the file (or the endpoints) decide
