@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tests.system.test_watch_rerun import entity_paths
@@ -90,20 +92,26 @@ def test_overtake4_switches_the_anchor_to_robot_4(tmp_path: Path) -> None:
     assert "robot 4 over time" in result.stdout
 
 
+def sims(*commands: tuple[str, ...]) -> list[subprocess.CompletedProcess[str]]:
+    """``sim`` of each command line, run side by side (most of each is its imports)."""
+    with ThreadPoolExecutor(max_workers=len(commands)) as pool:
+        return list(pool.map(lambda argv: sim(*argv), commands))
+
+
 def test_bad_scenarios_exit_with_a_message(tmp_path: Path) -> None:
-    result = sim("atlantis")
+    result, dumped = sims(("atlantis",), ("zigzag6", "--dump"))
     assert result.returncode == 2 and "neither a built-in scenario" in result.stderr
-    dumped = sim("zigzag6", "--dump")
     assert dumped.returncode == 0 and json.loads(dumped.stdout)["team"] == "zigzag6"
     # A scenario file dumps as it loads (checked), e.g. one edited from a built-in's dump.
     data = json.loads(dumped.stdout)
     data["sim"]["perception"] = {"gross_failures": {"rate": 0.0, "pairs": {"2->1": 0.01}}}
     edited = tmp_path / "edited.json"
     edited.write_text(json.dumps(data))
-    again = sim(str(edited), "--dump")
-    assert again.returncode == 0, again.stderr
-    assert json.loads(again.stdout)["sim"]["perception"] == data["sim"]["perception"]
+    perception = copy.deepcopy(data["sim"]["perception"])
     data["sim"]["perception"]["gross_failures"]["pairs"] = {"2-1": 0.01}
-    edited.write_text(json.dumps(data))
-    broken = sim(str(edited), "--dump")
+    mistaken = tmp_path / "mistaken.json"
+    mistaken.write_text(json.dumps(data))
+    again, broken = sims((str(edited), "--dump"), (str(mistaken), "--dump"))
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["sim"]["perception"] == perception
     assert broken.returncode == 2 and "'2-1' is not 'observer->target'" in broken.stderr
