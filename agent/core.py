@@ -186,6 +186,11 @@ no filter steps, and the one that becomes the local anchor starts from its last 
 DISTANCE_SAMPLES = 5
 """An edge's distance (for its sensor model) is the median of this many latest detections: as
 steady as the filtered distance, robust to a gross failure, and free of the filter."""
+TICK_QUIET_S = 0.1
+"""A tick re-evaluates only when our perception has been quiet this long (or the pose's heartbeat
+is due): a detections message does all a tick does, so at 10 Hz detections an aligned agent's
+10 Hz ticks cost nothing, and when the perception stops or slows the ticks take over (timeouts
+are noticed at most this much later)."""
 MAX_POSES = 16
 """Most other robots whose latest pose is kept (the local anchor's is always among them)."""
 _MAX_UNKNOWN_CONFIGS = 64  # sensor configurations without a model that are warned about
@@ -365,7 +370,8 @@ class Trigger(enum.Enum):
       detection.
     - ``NEW_GRAPH`` (a control graph was accepted): always.
     - ``TICK`` (time passes): as ``DETECTIONS``, plus the heartbeat -- the pose, whatever it is,
-      when none went out for ``pose_heartbeat_s``.
+      when none went out for ``pose_heartbeat_s``. A tick less than :data:`TICK_QUIET_S` after
+      a detections message does nothing unless the heartbeat is due.
     """
 
     DETECTIONS = "detections"
@@ -671,11 +677,24 @@ class AgentCore:
         elif isinstance(event, CoordinatorsChanged):
             if self._follower.candidates_changed(event.live):
                 self._follow_graph(event.now, out)
-        else:
+        elif not self._perception_busy(event.now):
             self._expire_tracks(event.now)
             self._maybe_publish_edges(event.now, out)
             self._reevaluate(event.now, Trigger.TICK, out)
         return out
+
+    def _perception_busy(self, now: float) -> bool:
+        """Whether a tick at ``now`` has nothing to add to the latest detections message.
+
+        One came less than :data:`TICK_QUIET_S` ago (our clock) and did all a tick does --
+        expiry, edges, the estimate and its pose -- and the pose's heartbeat is not due.
+        """
+        last = self._detections_at
+        return (
+            last is not None
+            and 0.0 <= now - last < TICK_QUIET_S
+            and not _elapsed(now, self._last_pose_time, self.config.pose_heartbeat_s)
+        )
 
     # -- perception -------------------------------------------------------------------------
     def _on_detections(self, message: Detections, now: float, out: list[Command]) -> None:
