@@ -665,7 +665,7 @@ class AgentCore:
             if self.fusion is not None:
                 self.fusion.receive(measurement_set(event.message), event.now)
         elif isinstance(event, ControlGraphReceived):
-            if self._follower.offer(event.message):
+            if self._follower.offer(event.message, event.now):
                 self._follow_graph(event.now, out)
         elif isinstance(event, RobotsChanged):
             self.live_robots = event.live

@@ -77,7 +77,7 @@ from coordinator.graph import MonitoringEdge, MonitoringMultigraph, Vertex
 from coordinator.risk import RiskPolicy
 from protocol import keys
 from protocol.commands import LogLine, Publish
-from protocol.election import MAX_PENDING, elected_coordinator
+from protocol.election import MAX_PENDING, MAX_TERM_AHEAD_MS, elected_coordinator, plausible_term
 from protocol.events import CoordinatorsChanged, RobotsChanged, Tick
 from protocol.ids import natural_key
 from protocol.messages import (
@@ -113,10 +113,6 @@ before their token); beyond it the least recently received go first."""
 
 TOKENLESS_LIVE_MESSAGES = 3
 """Edges messages in a row (``edges_stale_s`` apart at most) that count a robot without a token."""
-
-
-MAX_TERM_AHEAD_MS = 86_400_000
-"""How far ahead of our clock (one day) a term that robots' edges report may be to count."""
 
 
 @dataclass(frozen=True)
@@ -221,6 +217,7 @@ class CoordinatorCore:
         self.live_candidates: frozenset[str] = frozenset()
         self.term = 0  # the term we announce in (claimed when elected)
         self.max_term = 0  # the largest term seen (live candidates, our own, live robots' edges)
+        self.implausible_graphs = 0  # announcements ignored for a term far ahead of our clock
         self.max_epoch = 0  # the largest epoch seen (epochs also increase across terms)
         # Latest (term, epoch) announced by each candidate whose token we have not seen (yet).
         self._pending_epochs: OrderedDict[str, tuple[int, int]] = OrderedDict()
@@ -416,7 +413,14 @@ class CoordinatorCore:
 
     # -- epochs -----------------------------------------------------------------------------
     def _on_graph(self, message: ControlGraphMessage, now: float) -> None:
-        """An announcement from anyone: learn its fence if its sender is live (docstring)."""
+        """An announcement from anyone: learn its fence if its sender is live (docstring).
+
+        One of an implausible term (:func:`~protocol.election.plausible_term`) is a forgery and
+        is ignored, whoever it names: taken, it would exhaust the term space for good.
+        """
+        if not plausible_term(message.term, now):
+            self.implausible_graphs += 1
+            return
         sender = message.coordinator
         fence = (message.term, message.epoch)
         if sender == self.config.candidate_id:
@@ -455,10 +459,11 @@ class CoordinatorCore:
         """The term a live robot's edges say it follows, unless it is implausibly far ahead.
 
         Only a graph can make a robot follow a term, and graphs are learned directly; a hint
-        more than :data:`MAX_TERM_AHEAD_MS` ahead of our clock is a forgery (edges are easy to
-        forge without access control), and taking it would exhaust the term space for good.
+        more than :data:`~protocol.election.MAX_TERM_AHEAD_MS` ahead of our clock is a forgery
+        (edges are easy to forge without access control), and taking it would exhaust the term
+        space for good.
         """
-        if term <= (now * 1000 if math.isfinite(now) else 0) + MAX_TERM_AHEAD_MS:
+        if plausible_term(term, now):
             self._learn(term, 0, now)
 
     def _next_version(self, now: float) -> tuple[int, int] | None:

@@ -17,6 +17,11 @@ all apply the same two rules, so that they can never disagree about the current 
   candidate, at most :data:`MAX_PENDING` candidates. Callers check, with
   :func:`protocol.inbound.decode_on_key`, that an announcement came on the key of the
   coordinator it names.
+- **Plausible terms** (:func:`plausible_term`): terms are claimed as POSIX milliseconds (or the
+  largest seen + 1), so an announcement whose term is more than :data:`MAX_TERM_AHEAD_MS` ahead
+  of the receiver's clock is a forgery -- e.g. by a candidate's stolen certificate, which may
+  announce in its own name -- and is ignored: taken, it would fence out every genuine graph and
+  exhaust the term space for good.
 
 >>> follower = GraphFollower()
 >>> elected_coordinator({"10", "9", "c2"})
@@ -25,15 +30,34 @@ all apply the same two rules, so that they can never disagree about the current 
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from collections.abc import Iterable
 
 from protocol.ids import natural_key
 from protocol.messages import ControlGraphMessage
 
-__all__ = ["MAX_PENDING", "GraphFollower", "elected_coordinator"]
+__all__ = [
+    "MAX_PENDING",
+    "MAX_TERM_AHEAD_MS",
+    "GraphFollower",
+    "elected_coordinator",
+    "plausible_term",
+]
 
 MAX_PENDING = 16
+MAX_TERM_AHEAD_MS = 86_400_000
+"""How far ahead of the receiver's clock (one day) a term may be to count."""
+
+
+def plausible_term(term: int, now: float | None) -> bool:
+    """Whether ``term`` is at most :data:`MAX_TERM_AHEAD_MS` ahead of ``now`` (POSIX seconds).
+
+    ``None`` (no clock at hand): every term is plausible.
+    """
+    if now is None:
+        return True
+    return term <= (now * 1000 if math.isfinite(now) else 0) + MAX_TERM_AHEAD_MS
 
 
 def elected_coordinator(live: Iterable[str]) -> str | None:
@@ -64,8 +88,13 @@ class GraphFollower:
         """How many announcements from not-elected candidates are kept aside."""
         return len(self._pending)
 
-    def offer(self, message: ControlGraphMessage) -> bool:
-        """Consider an announcement; ``True`` if it is now :attr:`current`."""
+    def offer(self, message: ControlGraphMessage, now: float | None = None) -> bool:
+        """Consider an announcement received at ``now``; ``True`` if it is now :attr:`current`.
+
+        With ``now``, one of an implausible term (:func:`plausible_term`) is ignored.
+        """
+        if not plausible_term(message.term, now):
+            return False
         if message.coordinator != self.coordinator:
             kept = self._pending.get(message.coordinator)
             if kept is None or message.order() > kept.order():

@@ -364,7 +364,7 @@ class TeamObserver:
             if message.coordinator == self.view.coordinator:
                 self._graph_heard_at = self.clock.now()
             previous = self.view.graph
-            if self.view.follower.offer(message):
+            if self.view.follower.offer(message, self.clock.now()):
                 self._report_graph(previous)
 
     def _report_graph(self, previous: ControlGraphMessage | None) -> None:

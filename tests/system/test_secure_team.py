@@ -405,27 +405,16 @@ async def test_a_stolen_robot_certificate_cannot_announce_for_the_coordinator(
         await thief.close()
 
 
-FREEZE = (
-    "a gap outside the security files: the elected coordinator learns a live candidate's term "
-    "without bound (coordinator/core.py _on_graph), so one announcement at MAX_TERM exhausts "
-    "the term space ('term space exhausted ... keeping the current control graph') and the "
-    "team never gets another graph (docs/security.md, 'Open: a candidate's own announcement "
-    "can freeze the elected coordinator'; with the term bound of robots' edges applied to "
-    "announcements too, this passes)"
-)
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "term", [pytest.param("top", marks=pytest.mark.xfail(strict=True, reason=FREEZE)), "none"]
-)
+@pytest.mark.parametrize("term", ["top", "none"])
 async def test_a_stolen_candidate_certificate_cannot_freeze_the_elected_coordinator(
     secure_team: SecureRun, term: str
 ) -> None:
     """Robot 2 is a live coordinator candidate, so what it announces as itself teaches the elected
     coordinator its fence. One announcement at the top of the term range must not leave the
     elected coordinator unable to announce again: a robot that leaves afterwards is still taken
-    out of the graph ("none": the same departure without the announcement, the control)."""
+    out of the graph ("none": the same departure without the announcement, the control). A term
+    a day or more ahead of the receiver's clock is ignored (protocol/election.py)."""
     from protocol.messages import MAX_TERM
     from tests.system.conftest import agent_pid
 

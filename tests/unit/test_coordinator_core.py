@@ -258,12 +258,17 @@ def test_exhausted_epochs_start_a_new_term() -> None:
 
 
 def test_exhausted_terms_log_an_error_once_and_keep_the_current_graph() -> None:
+    # Input can no longer exhaust the terms: a term more than a day ahead of the clock is ignored
+    # (test_term_plausibility.py), and message stamps keep clocks below 1e11 s, so terms below
+    # 1e14. The branch stays as a defence, reached here by setting the largest term seen.
     core = elected_core(debounce_s=0.01, reannounce_s=1.0)
     pair_team(core, 0.02, 0.03, now=1.0, seq=1)
     (ours,) = announcements(core.handle(Tick(1.05)))
-    out = core.handle(ControlGraphSeen(graph_from("c", 3, anchor="b", term=MAX_TERM), 2.0))
+    core.max_term = MAX_TERM
+    # Graphs in our name at our fence that we did not send: outbid them -- in a new term.
+    out = core.handle(ControlGraphSeen(graph_from("c", 3, anchor="b", term=ours.term), 2.0))
     out += core.handle(Tick(2.05))
-    out += core.handle(ControlGraphSeen(graph_from("c", 4, anchor="a", term=MAX_TERM), 2.1))
+    out += core.handle(ControlGraphSeen(graph_from("c", 4, anchor="a", term=ours.term), 2.1))
     out += core.handle(Tick(2.15))
     errors = [c.text for c in out if isinstance(c, LogLine) and c.level == "error"]
     assert len(errors) == 1 and "term space exhausted" in errors[0]

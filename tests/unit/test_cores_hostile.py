@@ -525,12 +525,15 @@ def test_attack_a_forged_top_epoch_in_the_coordinators_name_does_not_crash_it() 
     out = core.handle(ControlGraphSeen(announcement("1", MAX_EPOCH, ("2", "1"), ours.term), 1.0))
     (outbid,) = published(out + core.handle(Tick(1.1)))
     assert outbid.order() > ours.order() and outbid.anchor == ours.anchor
-    # The top fence there is: nothing can outbid it; say so and keep announcing our graph.
+    # The top fence there is, far more than a day ahead of our clock: a forgery, ignored (taken,
+    # nothing could outbid it); we keep announcing our graph (the exhausted term space itself:
+    # test_coordinator_core.py, at a clock where such a term is plausible).
     top = announcement("1", MAX_EPOCH, ("2", "1"), MAX_TERM)
     out = core.handle(ControlGraphSeen(top, 1.5))
     out += core.handle(Tick(1.6)) + core.handle(Tick(2.7))
     assert [m.version for m in published(out)] == [outbid.version]
-    assert any(isinstance(c, LogLine) and c.level == "error" for c in out)
+    assert not any(isinstance(c, LogLine) and c.level == "error" for c in out)
+    assert core.max_term == outbid.term and core.implausible_graphs == 1
 
 
 def test_attack_a_peer_at_the_coordinate_bound_does_not_crash_its_child() -> None:
