@@ -35,7 +35,8 @@ def decode_on_key(team: str, key: str, payload: bytes, expected: str) -> Message
         return message
     parsed = keys.parse_robot_key(team, key)
     robot = getattr(message, "robot", None)
-    if parsed is not None and robot is not None and parsed[0] != robot:
+    # (A put on a key expression that names no one robot, e.g. robot/*/pose, speaks for none.)
+    if robot is not None and (parsed is None or parsed[0] != robot):
         raise RemoteProtocolError(f"{expected}.robot: body robot differs from the key's robot")
     return message
 
