@@ -299,7 +299,9 @@ def _secure_problem(args: argparse.Namespace, team: Team) -> str | None:
     if missing:
         hint = " (secure init without --no-world, or up --no-world)" if "world" in missing else ""
         return f"--secure {args.secure}: no certificate for {', '.join(missing)}{hint}"
-    for flag, endpoint in [("--listen", args.listen), ("--seed-endpoint", args.seed_endpoint)]:
+    endpoints = [("--listen", args.listen), ("--seed-endpoint", args.seed_endpoint)]
+    endpoints += [("--connect", endpoint) for endpoint in args.connect]
+    for flag, endpoint in endpoints:
         if endpoint is not None and not endpoint.startswith("tls/"):
             return f"--secure runs over TLS only: {flag} {endpoint} is not a tls/ endpoint"
     return None

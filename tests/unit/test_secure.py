@@ -368,6 +368,7 @@ def test_up_secure_runs_every_process_on_its_own_principal_over_tls(tmp_path: Pa
         ("no-key-for-3", [], "no certificate for 3"),
         ("ok", ["--listen", "tcp/127.0.0.1:0"], "TLS only"),
         ("ok", ["--seed-endpoint", "tcp/127.0.0.1:7447"], "TLS only"),
+        ("ok", ["--connect", "tls/127.0.0.1:7447", "-e", "tcp/10.0.0.2:7447"], "TLS only"),
     ],
 )
 def test_careless_up_secure_is_one_line(
