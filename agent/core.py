@@ -367,7 +367,9 @@ class Trigger(enum.Enum):
     - ``DETECTIONS`` (our perception) and ``MEMBERSHIP`` (the live robots changed): a new
       :class:`Estimate`, at most every ``min_pose_interval_s``.
     - ``PARENT_POSE`` (our local anchor's pose): nothing more; our position follows at our next
-      detection.
+      detection. While we are aligned through it, a pose on the same footing as the last one
+      (state, frame, term, epoch, hops, sizes; only its values differ) is not re-evaluated at
+      all: what its values or the time could change is seen at our next detection or tick.
     - ``NEW_GRAPH`` (a control graph was accepted): always.
     - ``TICK`` (time passes): as ``DETECTIONS``, plus the heartbeat -- the pose, whatever it is,
       when none went out for ``pose_heartbeat_s``. A tick less than :data:`TICK_QUIET_S` after
@@ -463,6 +465,21 @@ _AGE = re.compile(r",? [0-9.]+ s old")  # the age in a reason ("... (aligned, 0.
 _Snapshot = tuple[AlignmentState, str | None, int, str | None]  # state, frame, epoch, parent
 # Per edge: each error and cost component's (mean, spread), by ("error" | "cost", name).
 _Signature = dict[tuple[str, str], tuple[float, float]]
+
+
+def _footing(pose: Pose) -> tuple[object, ...]:
+    """What of a local anchor's pose decides our state (all of it but the values)."""
+    position = pose.position
+    return (
+        pose.robot,
+        pose.state,
+        pose.frame,
+        pose.term,
+        pose.epoch,
+        pose.hops,
+        None if position is None else len(position),
+        pose.covariance is None,
+    )
 
 
 def _elapsed(now: float, since: float, interval: float) -> bool:
@@ -609,6 +626,11 @@ class AgentCore:
         self.covariance: FloatArray | None = None
         self.hops = 0
         self._stale_since: float | None = None
+        # The footing (_footing) of the local anchor's pose we last re-evaluated on: a pose on the
+        # same footing while we are aligned through it changes no state, and our position is
+        # recomputed at our next detection (Trigger.PARENT_POSE publishes nothing more).
+        self._parent_footing: tuple[object, ...] | None = None
+        self._estimate_key: tuple[str, str] | None = None  # the track of our latest estimate
         self._last_pose_time = -math.inf
         self.yaw_rad = 0.0
         self.yaw_std_rad = 0.0
@@ -1225,7 +1247,20 @@ class AgentCore:
             if robot == parent:  # the local anchor's pose is always kept
                 self.poses[robot] = received
         if message.robot == parent:
-            self._reevaluate(now, Trigger.PARENT_POSE, out)
+            footing = _footing(message)
+            if not (
+                self.state is AlignmentState.ALIGNED
+                and self.parent == message.robot
+                and footing == self._parent_footing
+                and self._track_fresh(now)
+            ):
+                self._reevaluate(now, Trigger.PARENT_POSE, out)
+            self._parent_footing = footing
+
+    def _track_fresh(self, now: float) -> bool:
+        """Whether the track our latest estimate used is still in sight."""
+        observed = self._observed.get(self._estimate_key) if self._estimate_key else None
+        return observed is not None and now - observed.last_seen <= self.sight_timeout_s()
 
     def _snapshot(self) -> _Snapshot:
         return (self.state, self.frame, self.epoch, self.parent)
@@ -1325,7 +1360,8 @@ class AgentCore:
     def _estimate(self, now: float) -> EstimateResult:
         """Our estimate under the current control graph.
 
-        It changes nothing but bringing the local anchor's track up to date.
+        It changes nothing but bringing the local anchor's track up to date (and noting which
+        track an estimate used).
         """
         graph = self.graph
         if graph is None:
@@ -1413,6 +1449,7 @@ class AgentCore:
         reason = _out_of_range_rows(position, covariance)
         if reason is not None:
             return NoEstimate(reason)
+        self._estimate_key = key
         return Estimate(
             state,
             frame.anchor,
