@@ -102,7 +102,7 @@ import re
 from collections import Counter, OrderedDict, deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -114,7 +114,13 @@ from agent.fusion import (
     MeasurementSet,
     correct_detection,
 )
-from agent.tracking import FloatArray, NeighbourTrack, chi_square_gate, rotate_all_to_north
+from agent.tracking import (
+    FloatArray,
+    NeighbourTrack,
+    chi_square_gate,
+    rotate_all_to_north,
+    rotate_to_north,
+)
 from coordinator.sensors import SENSORS, SensorModel
 from protocol import keys
 from protocol.commands import Command, LogLine, Publish
@@ -183,6 +189,7 @@ anchor's track at every detections message, every track with the fused estimator
 takes its pending detections in order, exactly as if it had taken each as it came. A track not
 read for more than this many detections restarts from the ones kept: the other neighbours cost
 no filter steps, and the one that becomes the local anchor starts from its last 3 s."""
+_SURELY = 1.0 - 1e-9  # a bound's share below which rounding cannot carry a value past it
 DISTANCE_SAMPLES = 5
 """An edge's distance (for its sensor model) is the median of this many latest detections: as
 steady as the filtered distance, robust to a gross failure, and free of the filter."""
@@ -432,6 +439,9 @@ class NoEstimate:
 EstimateResult = Estimate | Hold | NoEstimate
 
 
+_Pending = tuple[Any, Any, float, tuple[float, float] | None]
+
+
 @dataclass
 class _Observation:
     """What we know of one ``(target, config)`` besides its filter.
@@ -444,10 +454,9 @@ class _Observation:
     error: Mapping[str, Distribution] | None
     cost: Mapping[str, Distribution] | None
     last_seen: float
-    # (offset, covariance, stamp) in the compass frame, oldest first; at most PENDING_MAX
-    pending: deque[tuple[FloatArray, FloatArray, float]] = field(
-        default_factory=lambda: deque(maxlen=PENDING_MAX)
-    )
+    # (offset, covariance, stamp, turn), oldest first, at most PENDING_MAX: in the compass frame,
+    # or in the body frame with the compass's (yaw, yaw std) to turn it by when it is taken
+    pending: deque[_Pending] = field(default_factory=lambda: deque(maxlen=PENDING_MAX))
     overflowed: bool = False  # pending dropped a detection: the filter restarts from pending
     distances: deque[float] = field(default_factory=lambda: deque(maxlen=DISTANCE_SAMPLES))
 
@@ -657,6 +666,9 @@ class AgentCore:
                 config.fusion, gate_probability=config.gate_probability
             )
             self.fusion = FusionNode(config.robot_id, config.dims, fusion_config)
+        # Detections are turned to north when their track takes them (the tree reads one track
+        # a message); the fused estimator reads every track every round: turned all at once.
+        self._turn_late = self.fusion is None
         self.fusion_result: FusionResult | None = None
         self._fusion_epoch: int | None = None  # the epoch fusion_result was computed under
         self._fusion_time = -math.inf
@@ -726,7 +738,8 @@ class AgentCore:
         dims = self.config.dims
         me = self.robot_id
         batch = [d for d in message.detections if len(d.position) == dims and d.target != me]
-        offsets, covariances, distances, sane = self._turned_to_north(batch, message)
+        turned = self._turned_late if self._turn_late else self._turned_to_north
+        offsets, covariances, turns, distances, sane = turned(batch, message)
         k = 0
         for detection in message.detections:
             if len(detection.position) != dims:
@@ -740,7 +753,8 @@ class AgentCore:
                 continue
             if detection.target == me:
                 continue
-            self._fuse(detection, offsets[k], covariances[k], distances[k], sane[k], now, out)
+            pending = (offsets[k], covariances[k], detection.stamp, turns[k])
+            self._fuse(detection, pending, distances[k], sane[k], now, out)
             k += 1
         self._expire_tracks(now)
         if self.fusion is not None:
@@ -776,14 +790,13 @@ class AgentCore:
 
     def _turned_to_north(
         self, detections: list[Detection], message: Detections
-    ) -> tuple[FloatArray, FloatArray, list[float], list[bool]]:
-        """Each detection's offset, covariance, distance (compass frame) and whether it is sane.
+    ) -> tuple[Any, Any, list[tuple[float, float] | None], list[float], list[bool]]:
+        """Each detection's offset, covariance, turn (none left), distance and whether it is sane.
 
         All at once (:func:`~agent.tracking.rotate_all_to_north`, the same bits as one by one).
         """
         if not detections:
-            dims = self.config.dims
-            return np.zeros((0, dims)), np.zeros((0, dims, dims)), [], []
+            return [], [], [], [], []
         positions = np.array([d.position for d in detections], dtype=np.float64)
         if self.config.correct_bias:
             positions = np.array(
@@ -801,19 +814,78 @@ class AgentCore:
             _all_within(offset, MAX_ABS_COORDINATE_M) and _all_within(row, MAX_ABS_COVARIANCE_M2)
             for offset, row in zip(points, rows, strict=True)
         ]
-        return offsets, covariances, [math.hypot(*point) for point in points], sane
+        distances = [math.hypot(*point) for point in points]
+        return offsets, covariances, [None] * len(detections), distances, sane
+
+    def _turned_late(
+        self, detections: list[Detection], message: Detections
+    ) -> tuple[Any, Any, list[tuple[float, float] | None], list[float], list[bool]]:
+        """:meth:`_turned_to_north`, but each detection turned when its track takes it.
+
+        A detection is kept in the body frame with the compass reading; whether it is sane is
+        decided now, as :meth:`_turned_to_north` would: from bounds that hold whatever the
+        turn (turned, an offset's coordinates are at most its horizontal distance, and a
+        covariance's entries at most ``d * max|C| + distance^2 * yaw_std^2``), and where they do
+        not settle it, by turning it now. So a tree agent turns only its local anchor's track's
+        detections (:func:`~agent.tracking.rotate_to_north`: the bits of the batch).
+        """
+        dims = self.config.dims
+        yaw, spread = message.yaw_rad, message.yaw_std_rad
+        turn = (yaw, spread)
+        positions: list[Any] = [d.position for d in detections]
+        if self.config.correct_bias:
+            positions = [
+                self._corrected(d, np.array(d.position, dtype=np.float64)) for d in detections
+            ]
+        covariances: list[Any] = [d.covariance for d in detections]
+        turns: list[tuple[float, float] | None] = []
+        distances, sane = [], []
+        reach, spread_sq = _SURELY * MAX_ABS_COORDINATE_M, spread * spread
+        for k, (position, covariance) in enumerate(zip(positions, covariances, strict=True)):
+            point = [float(x) for x in position]
+            distance = math.hypot(*point)
+            horizontal = distance if dims < 3 else math.hypot(point[0], point[1])
+            entries = [float(x) for row in covariance for x in row]
+            if dims == 1:  # a turn is a sign: nothing changes size
+                surely = abs(point[0]) <= MAX_ABS_COORDINATE_M and _all_within(
+                    entries, MAX_ABS_COVARIANCE_M2
+                )
+            else:  # (NaN fails every comparison: then it is turned and checked now)
+                room = _SURELY * MAX_ABS_COVARIANCE_M2 - horizontal * horizontal * spread_sq
+                surely = (
+                    horizontal <= reach
+                    and (dims < 3 or abs(point[2]) <= reach)
+                    and _all_within(entries, room / dims)
+                )
+            if surely:
+                turns.append(turn)
+                sane.append(True)
+            else:  # near a bound (or not finite): turned now, and checked as the batch does
+                offset, rotated = rotate_to_north(
+                    np.array(point, dtype=np.float64),
+                    np.array(covariance, dtype=np.float64),
+                    yaw,
+                    spread,
+                )
+                positions[k], covariances[k] = offset, rotated
+                turns.append(None)
+                sane.append(
+                    _all_within(offset.tolist(), MAX_ABS_COORDINATE_M)
+                    and _within(rotated, MAX_ABS_COVARIANCE_M2)
+                )
+            distances.append(distance)
+        return positions, covariances, turns, distances, sane
 
     def _fuse(
         self,
         detection: Detection,
-        offset: FloatArray,
-        covariance: FloatArray,
+        entry: _Pending,
         distance: float,
         sane: bool,
         now: float,
         out: list[Command],
     ) -> None:
-        """Note one detection (turned to north) for its track, unless insane.
+        """Note one detection (``entry``: see :class:`_Observation`) for its track, unless insane.
 
         The track's filter takes it when the track is next read (:meth:`_track`).
         """
@@ -843,7 +915,7 @@ class AgentCore:
         pending = observation.pending
         if len(pending) == PENDING_MAX:
             observation.overflowed = True
-        pending.append((offset, covariance, detection.stamp))
+        pending.append(entry)
         observation.distances.append(distance)
         while len(self._observed) > MAX_TRACKS:
             stalest, _ = self._observed.popitem(last=False)
@@ -898,7 +970,13 @@ class AgentCore:
         # warning (one error state for the lot: entering one costs a few us).
         with np.errstate(all="ignore"):
             track = self._tracks.get(key)
-            for offset, covariance, stamp in pending:
+            for offset, covariance, stamp, turn in pending:
+                if turn is not None:  # (kept in the body frame: turned to north now)
+                    offset, covariance = rotate_to_north(
+                        np.array(offset, dtype=np.float64),
+                        np.array(covariance, dtype=np.float64),
+                        *turn,
+                    )
                 track = self._step(key, track, offset, covariance, stamp)
         pending.clear()
         return track

@@ -29,6 +29,8 @@ from agent.core import (
 from agent.tracking import NeighbourTrack
 from protocol.distributions import Constant
 from protocol.messages import (
+    MAX_ABS_COORDINATE_M,
+    MAX_ABS_COVARIANCE_M2,
     ControlGraphMessage,
     Detection,
     Detections,
@@ -230,3 +232,42 @@ def test_expired_and_evicted_tracks_take_their_pending_detections_with_them() ->
     assert track.updates == 1 and track.offset.tolist() == pytest.approx(
         [1.5 * np.cos(0.3), 1.5 * np.sin(0.3)]
     )
+
+
+def near_bounds(seed: int, count: int) -> list[DetectionsReceived]:
+    """Messages whose detections are near the bounds turned to north, or far inside them."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(count):
+        now = 0.1 * (k + 1)
+        items = []
+        for target in TARGETS:
+            scale = MAX_ABS_COORDINATE_M * rng.choice([1e-6, 0.7, 0.71, 0.9999999, 1.0])
+            position = tuple(float(x) for x in rng.uniform(-1, 1, 2) * scale)
+            variance = MAX_ABS_COVARIANCE_M2 * rng.choice([1e-8, 0.49, 0.5, 0.9999999])
+            covariance = ((variance, 0.0), (0.0, float(variance * rng.uniform(0.1, 1.0))))
+            items.append(Detection(target, "cam", position, covariance, now, {"r": Constant(0.1)}))
+        yaw, spread = float(rng.uniform(-np.pi, np.pi)), float(rng.choice([0.0, 0.01, 0.5]))
+        out.append(DetectionsReceived(Detections("2", now, yaw, tuple(items), spread), now))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("bounds", [False, True])
+def test_detections_turned_when_taken_give_the_tracks_of_turning_them_at_once(
+    seed: int, bounds: bool
+) -> None:
+    late, at_once = core(gate_probability=0.9999), core(gate_probability=0.9999)
+    at_once._turn_late = False  # every detection turned to north as it arrives, all at once
+    events = near_bounds(seed, 40) if bounds else stream(seed, 3 * PENDING_MAX)
+    for k, event in enumerate(events):
+        assert late.handle(event) == at_once.handle(event)
+        if k % 7 == 0:
+            want = at_once.tracks
+            got = late.tracks
+            assert got.keys() == want.keys()
+            for key, track in want.items():
+                assert filter_state(got[key]) == filter_state(track), key
+            assert late.current_edges() == at_once.current_edges()
+    if bounds:
+        assert late._logged_once == at_once._logged_once and "detection range" in late._logged_once
