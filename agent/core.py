@@ -10,7 +10,8 @@ it :class:`Event` objects and carries out the returned :class:`~protocol.command
   :data:`MAX_TRACKS`) and publishes them at once when connectivity changes, when an edge drifts
   -- the mean or the spread of any of its error or cost distributions moves by more than
   ``drift_threshold`` (relative), or a component appears or goes; checked at most every
-  ``drift_min_interval_s`` -- and otherwise every ``edges_heartbeat_s``. An edge's sensor model
+  ``drift_min_interval_s`` -- and otherwise every ``edges_heartbeat_s`` (the last list made, to
+  the byte, unless the term we follow changed since). An edge's sensor model
   is evaluated at the median of its latest :data:`DISTANCE_SAMPLES` detections' distances.
 - **Tracks.** One constant-velocity Kalman filter per ``(target, config)``
   (:class:`~agent.tracking.NeighbourTrack`), which runs only when its estimate is used: a
@@ -621,6 +622,7 @@ class AgentCore:
         self.poses: OrderedDict[str, tuple[Pose, float]] = OrderedDict()
         self._edges_seq = 0
         self._edges_published: dict[tuple[str, str], _Signature] | None = None
+        self._edges_sent: tuple[int, bytes] | None = None  # (term, payload) of the last list made
         self._edges_last_time = -math.inf
         self._edges_last_drift = -math.inf
         self._detections_at: float | None = None  # our clock at the latest detections message
@@ -1208,11 +1210,20 @@ class AgentCore:
                         f"connectivity changed: now senses {sorted(t for t, _ in signatures)}",
                     )
                 )
+        self._edges_last_time = now
+        term = self.graph.term if self.graph is not None else 0
+        sent = self._edges_sent
+        if not (changed or drifted) and sent is not None and sent[0] == term:
+            # The heartbeat: the list as it was made, again, to the byte (a receiver may know it
+            # by its bytes); what drift is measured against stays what it holds.
+            out.append(Publish(self._edges_key, sent[1]))
+            return
         # Keys of observations we cannot report (no error model) count as published, so that
         # they do not look like a change at every detection.
         self._edges_published = {key: signatures.get(key, {}) for key in self._observed}
-        self._edges_last_time = now
-        out.append(Publish(self._edges_key, self._edges_payload(now, reports, out)))
+        payload = self._edges_payload(now, reports, out)
+        self._edges_sent = (term, payload)
+        out.append(Publish(self._edges_key, payload))
 
     def _edges_payload(self, now: float, reports: list[EdgeReport], out: list[Command]) -> bytes:
         """The edges message, cut to what a peer accepts.

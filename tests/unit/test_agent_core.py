@@ -7,6 +7,7 @@ positions and covariances are exact too.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping, Sequence
 
@@ -439,9 +440,16 @@ def test_edges_heartbeat_republishes_unchanged_edges_with_the_same_seq() -> None
     for now in (0.25, 0.5):
         assert edges(core.handle(seen(now, {"1": (1.0, 0.0)}))) == []
     core.handle(seen(heartbeat - 0.25, {"1": (1.0, 0.0)}))
-    (beat,) = edges(core.handle(Tick(heartbeat)))
-    assert beat.seq == first.seq and beat.stamp == heartbeat
-    assert [e.target for e in beat.edges] == ["1"]
+    out = core.handle(Tick(heartbeat))
+    (beat,) = edges(out)
+    assert beat == first  # the list as it was made (its stamp included), to the byte:
+    (payload,) = [c.payload for c in out if isinstance(c, Publish) and c.kind == "edges"]
+    assert payload == encode(first)
+    # A new term followed: the heartbeat carries it (a list made again, same seq).
+    core.handle(ControlGraphReceived(dataclasses.replace(graph(1, {"2": "1"}), term=5), heartbeat))
+    core.handle(seen(2 * heartbeat - 0.25, {"1": (1.0, 0.0)}))
+    (again,) = edges(core.handle(Tick(2 * heartbeat + 0.01)))
+    assert again.seq == first.seq and again.term == 5 and again.stamp > first.stamp
 
 
 def test_edge_expires_after_detection_timeout() -> None:
