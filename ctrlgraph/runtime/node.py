@@ -86,6 +86,10 @@ GRAPH_BEHIND_S = 5.0
 """How long our local anchor's pose may carry a newer graph than ours (its coordinator
 re-announces every second) before the node reopens its session."""
 MAX_LIVE = MAX_ROBOTS
+KNOWN_EDGES = 256
+"""Most robots whose latest edges payload is kept to recognise its heartbeat (the most recent)."""
+KNOWN_EDGES_MAX_BYTES = 16_384
+"""Larger edges payloads are decoded every time (what is kept stays within 4 MiB)."""
 """Most robots (and, separately, coordinator candidates) a node takes from liveliness tokens."""
 _SHOWN_NAMES = 10
 
@@ -157,6 +161,11 @@ class Node:
         self._gone_at: collections.OrderedDict[str, float] = collections.OrderedDict()
         self._edges_subscription: Closeable | None = None
         self._edges_heard: dict[str, float] = {}  # live robot -> its latest edges (our clock)
+        # Edges key of a live robot -> its latest payload and what it decoded to: an agent's
+        # heartbeat re-sends its last list to the byte, and is not decoded again.
+        self._edges_known: collections.OrderedDict[str, tuple[bytes, Edges]] = (
+            collections.OrderedDict()
+        )
         self._edges_checked_at = -math.inf
         self._edges_resubscribed_at = -math.inf
         self._reopened_at = -math.inf
@@ -363,7 +372,23 @@ class Node:
             previous.close()
 
     def _on_edges(self, key: str, payload: bytes) -> None:
-        message = self._decode(key, payload, "edges")
+        known = self._edges_known.get(key)
+        if known is not None and known[0] == payload:  # a heartbeat: the same list, to the byte
+            message: Message | None = known[1]
+            self.stats.received["edges"] += 1
+            for listener in self._listeners:
+                self._contain("listener", listener, key, known[1])
+        else:
+            message = self._decode(key, payload, "edges")
+            if (
+                isinstance(message, Edges)
+                and message.robot in self._live_robots
+                and len(payload) <= KNOWN_EDGES_MAX_BYTES
+            ):
+                self._edges_known[key] = (payload, message)
+                self._edges_known.move_to_end(key)
+                while len(self._edges_known) > KNOWN_EDGES:
+                    self._edges_known.popitem(last=False)
         if isinstance(message, Edges):
             now = self.clock.now()
             if message.robot in self._live_robots:
@@ -405,6 +430,7 @@ class Node:
         (live.add if alive else live.discard)(ident)
         if role == "robot" and not alive:
             self._edges_heard.pop(ident, None)
+            self._edges_known.pop(keys.robot_key(self.team, ident, "edges"), None)
         if self._membership_lines.allow(self.clock.now()):
             if role == "robot":
                 self.log.info("[%s] robot %s %s", self.name, ident, "joined" if alive else "left")
