@@ -126,7 +126,7 @@ from coordinator.sensors import SENSORS, SensorModel
 from protocol import keys
 from protocol.commands import Command, LogLine, Publish
 from protocol.distributions import Distribution
-from protocol.election import GraphFollower
+from protocol.election import GraphFollower, plausible_term
 from protocol.events import CoordinatorsChanged, RobotsChanged, Tick
 from protocol.ids import natural_key
 from protocol.messages import (
@@ -703,6 +703,14 @@ class AgentCore:
         elif isinstance(event, ControlGraphReceived):
             if self._follower.offer(event.message, event.now):
                 self._follow_graph(event.now, out)
+            elif not plausible_term(event.message.term, event.now):
+                self._log_once(
+                    "implausible term",
+                    "warning",
+                    f"ignored a control graph from {event.message.coordinator}: its term is more "
+                    "than a day ahead of our clock (a forgery, or clocks not set; logged once)",
+                    out,
+                )
         elif isinstance(event, RobotsChanged):
             self.live_robots = event.live
             if self.fusion is not None:

@@ -123,3 +123,13 @@ def test_an_agent_keeps_following_the_genuine_graphs() -> None:
     later = announcement("1", int(NOW * 1000), epoch=2)
     agent.handle(ControlGraphReceived(later, NOW + 0.2))
     assert agent.graph == later
+
+
+def test_an_agent_says_once_that_it_ignored_one() -> None:
+    agent = AgentCore(AgentConfig(team="t", robot_id="b"))
+    agent.handle(CoordinatorsChanged(frozenset({"1"}), NOW))
+    lines = []
+    for k in range(3):
+        out = agent.handle(ControlGraphReceived(announcement("1", MAX_TERM, k + 1), NOW + k))
+        lines += [c.text for c in out if isinstance(c, LogLine) and c.level == "warning"]
+    assert len(lines) == 1 and "more than a day ahead of our clock" in lines[0]
