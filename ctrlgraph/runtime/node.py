@@ -271,10 +271,14 @@ class Node:
         except RemoteProtocolError as err:
             self._reject(key, err)
             return None
+        self._received(key, message, expected)
+        return message
+
+    def _received(self, key: str, message: Message, expected: str) -> None:
+        """Count a valid message and show it to the listeners."""
         self.stats.received[expected] += 1
         for listener in self._listeners:
             self._contain("listener", listener, key, message)
-        return message
 
     def _live_robot_key(self, key: str) -> bool:
         """Whether ``key``'s robot holds a liveliness token (read on transport threads)."""
@@ -375,9 +379,7 @@ class Node:
         known = self._edges_known.get(key)
         if known is not None and known[0] == payload:  # a heartbeat: the same list, to the byte
             message: Message | None = known[1]
-            self.stats.received["edges"] += 1
-            for listener in self._listeners:
-                self._contain("listener", listener, key, known[1])
+            self._received(key, known[1], "edges")
         else:
             message = self._decode(key, payload, "edges")
             if (
